@@ -1,0 +1,14 @@
+//! Pedestrian inertial odometry from a smartphone-class IMU.
+//!
+//! The pure pipeline ([`pipeline`]) turns IMU samples into velocities and poses; [`replay`] drives
+//! it from MCAP bags and [`eval`] scores it against ground truth.
+
+pub mod align;
+pub mod bag;
+pub mod imu;
+pub mod integrate;
+pub mod msgs;
+pub mod pdr;
+pub mod pipeline;
+pub mod resample;
+pub mod velocity;

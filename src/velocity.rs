@@ -1,0 +1,90 @@
+//! The velocity source: what turns one window of aligned IMU into one horizontal velocity.
+//!
+//! PDR, the stand-still floor and (later) the networks all sit behind [`VelocitySource`], so the
+//! pipeline, the node and the evaluation treat them alike.
+
+use std::fmt;
+use std::str::FromStr;
+
+use nalgebra::Vector2;
+
+use crate::pdr::{Pdr, PdrConfig};
+use crate::resample::Window;
+
+pub trait VelocitySource: Send {
+    /// Mean horizontal world-frame velocity (m/s) over the window. Windows arrive in time order.
+    fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64>;
+
+    /// The stream restarted after a hole: forget anything carried between windows.
+    fn reset(&mut self) {}
+}
+
+/// Standing still: the floor every method must beat (the mocap room caps ATE/RTE, not this).
+#[derive(Debug, Default, Clone)]
+pub struct Zero;
+
+impl VelocitySource for Zero {
+    fn velocity(&mut self, _window: &Window<'_>) -> Vector2<f64> {
+        Vector2::zeros()
+    }
+}
+
+/// The methods a user can name on the command line or in the parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Method {
+    Zero,
+    Pdr,
+}
+
+impl Method {
+    pub const ALL: [Method; 2] = [Method::Zero, Method::Pdr];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Zero => "zero",
+            Method::Pdr => "pdr",
+        }
+    }
+
+    pub fn build(self, pdr: &PdrConfig, rate_hz: f64) -> Box<dyn VelocitySource> {
+        match self {
+            Method::Zero => Box::new(Zero),
+            Method::Pdr => Box::new(Pdr::new(pdr.clone(), rate_hz)),
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("unknown method `{0}` (known: zero, pdr)")]
+pub struct UnknownMethod(pub String);
+
+impl FromStr for Method {
+    type Err = UnknownMethod;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s.trim())
+            .ok_or_else(|| UnknownMethod(s.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn method_names_round_trip() {
+        for m in Method::ALL {
+            assert_eq!(m.name().parse::<Method>().unwrap(), m);
+        }
+        let err = "ronin".parse::<Method>().unwrap_err();
+        assert!(err.to_string().contains("known: zero, pdr"));
+    }
+}
