@@ -5,10 +5,16 @@
 
 pub mod align;
 pub mod bag;
+pub mod cli;
+pub mod eval;
 pub mod imu;
 pub mod integrate;
 pub mod msgs;
+pub mod output;
+pub mod params;
 pub mod pdr;
 pub mod pipeline;
+pub mod replay;
+pub mod report;
 pub mod resample;
 pub mod velocity;

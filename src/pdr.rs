@@ -35,9 +35,9 @@ impl Default for PdrConfig {
     fn default() -> Self {
         PdrConfig {
             step_length: 0.67,
-            peak_threshold: 1.0,
+            peak_threshold: 0.5,
             min_step_interval: 0.3,
-            lowpass_hz: 3.0,
+            lowpass_hz: 2.0,
         }
     }
 }

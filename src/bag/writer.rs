@@ -95,18 +95,12 @@ impl BagWriter {
             msgs::schema_for(type_name).ok_or_else(|| BagError::UnknownType(type_name.into()))?;
         let schema_id = self
             .writer
-            .add_schema(type_name, "ros2msg", schema.as_bytes())
-            .map_err(|source| BagError::Write {
-                path: self.mcap_path.clone(),
-                source,
-            })?;
+            .add_schema(type_name, "ros2msg", schema.as_bytes());
+        let schema_id = schema_id.map_err(self.write_error())?;
         let channel = self
             .writer
-            .add_channel(schema_id, name, "cdr", &BTreeMap::new())
-            .map_err(|source| BagError::Write {
-                path: self.mcap_path.clone(),
-                source,
-            })?;
+            .add_channel(schema_id, name, "cdr", &BTreeMap::new());
+        let channel = channel.map_err(self.write_error())?;
         self.topics.push(Topic {
             name: name.to_string(),
             type_name: type_name.to_string(),
@@ -210,6 +204,13 @@ impl BagWriter {
             rosbag2_bagfile_information: info,
         })
         .unwrap_or_default()
+    }
+}
+
+impl BagWriter {
+    /// Drops an unfinished bag (nothing worth keeping was written): removes the temporary files.
+    pub fn abandon(self) {
+        let _ = remove_any(&self.staging);
     }
 }
 

@@ -1,0 +1,24 @@
+# Parameters of the inertial_odometry node and of `inertial_odometry replay/eval --params`.
+# These are the built-in defaults; a test keeps this file and the code in step.
+inertial_odometry:
+  ros__parameters:
+    # Velocity source: zero (stand still) or pdr (step detection + fixed step length).
+    method: pdr
+    pipeline:
+      rate_hz: 200.0      # model rate the IMU is resampled to
+      window: 200         # samples per window (1 s)
+      stride: 10          # samples between outputs: 20 Hz odometry
+      max_gap: 0.25       # s; a longer hole in IMU stamps restarts the window, position holds
+    pdr:
+      step_length: 0.67   # m per step (the paper's baseline)
+      peak_threshold: 0.5 # m/s^2 above gravity, after the low-pass
+      min_step_interval: 0.3  # s
+      lowpass_hz: 2.0
+    output:
+      odom_frame: odom
+      base_frame: base_link
+      path_max_poses: 1000
+      path_publish_period: 1.0  # s of stream time
+      velocity_std: 0.5   # m/s per horizontal component (twist covariance)
+      position_variance_per_metre: 0.05  # m^2 per m travelled (pose covariance)
+      orientation_variance: [0.01, 0.01, 0.1]  # rad^2 roll, pitch, yaw

@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Creates .venv with the Python peers the tests use (evo, rosbags, mcap-ros2-support).
+# Idempotent: re-running only installs what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  "$python" -m venv .venv
+fi
+stamp=.venv/.requirements-installed
+if [ ! -f "$stamp" ] || ! cmp -s tests/python/requirements.txt "$stamp"; then
+  .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+  cp tests/python/requirements.txt "$stamp"
+fi
+.venv/bin/python -c "import evo, rosbags, mcap_ros2" && echo "python peers ready in .venv"

@@ -1,0 +1,237 @@
+//! Pipeline estimates as ROS messages: nav_msgs/Odometry and a bounded nav_msgs/Path.
+//!
+//! REP-105 and robot_localization: the pose is in the `odom` frame, the twist in the child
+//! (`base_link`, the phone body) frame, so the world-frame velocity is rotated into the body.
+
+use std::collections::VecDeque;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::msgs;
+use crate::pipeline::Estimate;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Frame of the pose (`header.frame_id`).
+    pub odom_frame: String,
+    /// Frame of the twist (`child_frame_id`): the IMU body.
+    pub base_frame: String,
+    /// Poses kept in the published path (oldest dropped first).
+    pub path_max_poses: usize,
+    /// Seconds of stream time between two published paths.
+    pub path_publish_period: f64,
+    /// Standard deviation of each horizontal velocity component, m/s.
+    pub velocity_std: f64,
+    /// Horizontal position variance added per metre travelled, m^2/m.
+    pub position_variance_per_metre: f64,
+    /// Orientation variance (roll, pitch, yaw), rad^2, as the game rotation vector is trusted.
+    pub orientation_variance: [f64; 3],
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        OutputConfig {
+            odom_frame: "odom".into(),
+            base_frame: "base_link".into(),
+            path_max_poses: 1000,
+            path_publish_period: 1.0,
+            velocity_std: 0.5,
+            position_variance_per_metre: 0.05,
+            orientation_variance: [0.01, 0.01, 0.1],
+        }
+    }
+}
+
+/// Variance for a variable we do not estimate (vertical motion, angular rate): "ignore this".
+const UNKNOWN_VARIANCE: f64 = 1e6;
+
+fn diagonal(d: [f64; 6]) -> [f64; 36] {
+    let mut m = [0.0; 36];
+    for (i, v) in d.into_iter().enumerate() {
+        m[i * 7] = v;
+    }
+    m
+}
+
+fn quaternion(q: &UnitQuaternion<f64>) -> msgs::Quaternion {
+    msgs::Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
+    }
+}
+
+fn header(stamp_ns: i64, frame: &str) -> msgs::Header {
+    msgs::Header {
+        stamp: msgs::Time::from_nanos(stamp_ns),
+        frame_id: frame.to_string(),
+    }
+}
+
+fn pose(e: &Estimate) -> msgs::Pose {
+    msgs::Pose {
+        position: msgs::Point {
+            x: e.position.x,
+            y: e.position.y,
+            z: 0.0,
+        },
+        orientation: quaternion(&e.orientation),
+    }
+}
+
+pub fn odometry(e: &Estimate, config: &OutputConfig) -> msgs::Odometry {
+    let v_body = e.orientation.inverse() * Vector3::new(e.velocity.x, e.velocity.y, 0.0);
+    let position_var = 1e-6 + config.position_variance_per_metre * e.distance;
+    let [roll, pitch, yaw] = config.orientation_variance;
+    let v_var = config.velocity_std * config.velocity_std;
+    msgs::Odometry {
+        header: header(e.stamp_ns, &config.odom_frame),
+        child_frame_id: config.base_frame.clone(),
+        pose: msgs::PoseWithCovariance {
+            pose: pose(e),
+            covariance: diagonal([
+                position_var,
+                position_var,
+                UNKNOWN_VARIANCE,
+                roll,
+                pitch,
+                yaw,
+            ]),
+        },
+        twist: msgs::TwistWithCovariance {
+            twist: msgs::Twist {
+                linear: msgs::Vector3 {
+                    x: v_body.x,
+                    y: v_body.y,
+                    z: v_body.z,
+                },
+                angular: msgs::Vector3::default(),
+            },
+            covariance: diagonal([
+                v_var,
+                v_var,
+                v_var,
+                UNKNOWN_VARIANCE,
+                UNKNOWN_VARIANCE,
+                UNKNOWN_VARIANCE,
+            ]),
+        },
+    }
+}
+
+/// The recent trajectory, published every `path_publish_period` and bounded in length
+/// (subscribers such as rclpy take ~95 ms to decode a 400 KB path).
+#[derive(Debug, Clone)]
+pub struct PathBuilder {
+    frame: String,
+    max_poses: usize,
+    period_ns: i64,
+    poses: VecDeque<msgs::PoseStamped>,
+    last_published_ns: Option<i64>,
+}
+
+impl PathBuilder {
+    pub fn new(config: &OutputConfig) -> Self {
+        PathBuilder {
+            frame: config.odom_frame.clone(),
+            max_poses: config.path_max_poses.max(1),
+            period_ns: (config.path_publish_period * 1e9) as i64,
+            poses: VecDeque::new(),
+            last_published_ns: None,
+        }
+    }
+
+    /// Adds the estimate's pose; returns the path when one is due.
+    pub fn push(&mut self, e: &Estimate) -> Option<msgs::Path> {
+        self.poses.push_back(msgs::PoseStamped {
+            header: header(e.stamp_ns, &self.frame),
+            pose: pose(e),
+        });
+        if self.poses.len() > self.max_poses {
+            self.poses.pop_front();
+        }
+        let due = self
+            .last_published_ns
+            .is_none_or(|t| e.stamp_ns - t >= self.period_ns);
+        due.then(|| {
+            self.last_published_ns = Some(e.stamp_ns);
+            self.path()
+        })
+    }
+
+    /// The path as it stands, stamped with its newest pose (to publish at the end of a stream).
+    pub fn path(&self) -> msgs::Path {
+        let stamp = self
+            .poses
+            .back()
+            .map_or_else(msgs::Time::default, |p| p.header.stamp);
+        msgs::Path {
+            header: msgs::Header {
+                stamp,
+                frame_id: self.frame.clone(),
+            },
+            poses: self.poses.iter().cloned().collect(),
+        }
+    }
+
+    /// True when poses were added since the last published path.
+    pub fn has_unpublished(&self) -> bool {
+        self.poses
+            .back()
+            .is_some_and(|p| Some(p.header.stamp.to_nanos()) != self.last_published_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector2;
+    use std::f64::consts::FRAC_PI_2;
+
+    fn estimate(stamp_ns: i64, yaw: f64) -> Estimate {
+        Estimate {
+            stamp_ns,
+            window_first_ns: stamp_ns - 500_000_000,
+            window_last_ns: stamp_ns + 500_000_000,
+            velocity: Vector2::new(0.0, 1.2),
+            position: Vector2::new(3.0, 4.0),
+            orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+            distance: 10.0,
+        }
+    }
+
+    #[test]
+    fn twist_is_expressed_in_the_body_frame() {
+        // The phone faces world +y (yaw 90 degrees) and walks along +y: body x forward.
+        let o = odometry(&estimate(7, FRAC_PI_2), &OutputConfig::default());
+        assert!((o.twist.twist.linear.x - 1.2).abs() < 1e-12);
+        assert!(o.twist.twist.linear.y.abs() < 1e-12);
+        assert_eq!(o.header.frame_id, "odom");
+        assert_eq!(o.child_frame_id, "base_link");
+        assert_eq!(o.pose.pose.position.x, 3.0);
+        assert!((o.pose.covariance[0] - (1e-6 + 0.5)).abs() < 1e-12);
+        assert!(o.twist.covariance[0] > 0.0 && o.twist.covariance[7] > 0.0);
+    }
+
+    #[test]
+    fn path_is_bounded_and_published_at_its_period() {
+        let config = OutputConfig {
+            path_max_poses: 5,
+            ..Default::default()
+        };
+        let mut p = PathBuilder::new(&config);
+        let published: Vec<usize> = (0..60)
+            .filter_map(|i| {
+                p.push(&estimate(i * 50_000_000, 0.0))
+                    .map(|m| m.poses.len())
+            })
+            .collect();
+        // Due at 0 s, 1 s and 2 s of stream time.
+        assert_eq!(published, vec![1, 5, 5]);
+        assert!(p.has_unpublished());
+        assert_eq!(p.path().header.stamp.to_nanos(), 59 * 50_000_000);
+    }
+}

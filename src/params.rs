@@ -1,0 +1,183 @@
+//! Parameters, read from a ROS 2 parameter file (`node: {ros__parameters: {...}}`, or `/**`).
+//!
+//! One struct serves the node and the replay, so a bag replayed with a parameter file behaves as
+//! the node started with it.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::output::OutputConfig;
+use crate::pdr::PdrConfig;
+use crate::pipeline::PipelineConfig;
+use crate::velocity::Method;
+
+pub const DEFAULT_NODE_NAME: &str = "inertial_odometry";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Params {
+    /// Velocity source: `zero` or `pdr`.
+    pub method: String,
+    pub pipeline: PipelineConfig,
+    pub pdr: PdrConfig,
+    pub output: OutputConfig,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            method: Method::Pdr.name().into(),
+            pipeline: PipelineConfig::default(),
+            pdr: PdrConfig::default(),
+            output: OutputConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Yaml {
+        path: PathBuf,
+        source: serde_yaml::Error,
+    },
+    #[error("{path}: no `{node}:` or `/**:` section with `ros__parameters`")]
+    NoSection { path: PathBuf, node: String },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+impl Params {
+    /// Reads the parameters for `node` from a ROS 2 parameter file. A `/**` section applies to
+    /// every node; the node's own section (`node` or `/node`) overrides it key by key.
+    pub fn load(path: &Path, node: &str) -> Result<Params, ParamsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let yaml_error = |source| ParamsError::Yaml {
+            path: path.to_path_buf(),
+            source,
+        };
+        let doc: serde_yaml::Value = serde_yaml::from_str(&text).map_err(yaml_error)?;
+        let slash = format!("/{node}");
+        let mut merged = serde_yaml::Value::Null;
+        let mut found = false;
+        for key in ["/**", node, slash.as_str()] {
+            if let Some(p) = doc.get(key).and_then(|s| s.get("ros__parameters")) {
+                merge(&mut merged, p.clone());
+                found = true;
+            }
+        }
+        if !found {
+            return Err(ParamsError::NoSection {
+                path: path.to_path_buf(),
+                node: node.to_string(),
+            });
+        }
+        let params: Params = serde_yaml::from_value(merged).map_err(yaml_error)?;
+        params.validate().map_err(|message| ParamsError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        })?;
+        Ok(params)
+    }
+
+    pub fn method(&self) -> Result<Method, String> {
+        self.method.parse().map_err(|e| format!("method: {e}"))
+    }
+
+    /// Rejects values the pipeline cannot run with.
+    pub fn validate(&self) -> Result<(), String> {
+        let p = &self.pipeline;
+        if !(p.rate_hz.is_finite() && p.rate_hz > 0.0) {
+            return Err(format!("pipeline.rate_hz must be > 0, got {}", p.rate_hz));
+        }
+        if p.window < 2 || p.stride == 0 {
+            return Err("pipeline.window must be >= 2 and pipeline.stride >= 1".into());
+        }
+        if !(p.max_gap.is_finite() && p.max_gap > 1.0 / p.rate_hz) {
+            return Err("pipeline.max_gap must exceed one sample period".into());
+        }
+        if !(self.pdr.step_length > 0.0 && self.pdr.lowpass_hz > 0.0) {
+            return Err("pdr.step_length and pdr.lowpass_hz must be > 0".into());
+        }
+        if self.pdr.lowpass_hz >= p.rate_hz / 2.0 {
+            return Err("pdr.lowpass_hz must be below half of pipeline.rate_hz".into());
+        }
+        self.method().map(|_| ())
+    }
+}
+
+/// Deep merge of YAML maps: `over` wins key by key.
+fn merge(base: &mut serde_yaml::Value, over: serde_yaml::Value) {
+    match (base, over) {
+        (serde_yaml::Value::Mapping(b), serde_yaml::Value::Mapping(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, over) => *slot = over,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(text: &str) -> tempfile::NamedTempFile {
+        let f = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(f.path(), text).unwrap();
+        f
+    }
+
+    #[test]
+    fn shipped_file_holds_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("params/inertial_odometry.yaml");
+        assert_eq!(
+            Params::load(&path, DEFAULT_NODE_NAME).unwrap(),
+            Params::default()
+        );
+    }
+
+    #[test]
+    fn node_section_overrides_wildcard() {
+        let f = write(
+            "/**:\n  ros__parameters:\n    method: zero\n    pipeline: {stride: 20}\n\
+             my_node:\n  ros__parameters:\n    pipeline: {window: 100}\n",
+        );
+        let p = Params::load(f.path(), "my_node").unwrap();
+        assert_eq!(p.method, "zero");
+        assert_eq!(p.pipeline.stride, 20);
+        assert_eq!(p.pipeline.window, 100);
+        assert_eq!(p.pipeline.rate_hz, 200.0);
+    }
+
+    #[test]
+    fn unknown_and_ill_typed_parameters_are_errors() {
+        let f = write("inertial_odometry:\n  ros__parameters:\n    pipeline: {strid: 3}\n");
+        let e = Params::load(f.path(), DEFAULT_NODE_NAME).unwrap_err();
+        assert!(e.to_string().contains("unknown field `strid`"), "{e}");
+        let f = write("inertial_odometry:\n  ros__parameters:\n    pipeline: {stride: fast}\n");
+        assert!(Params::load(f.path(), DEFAULT_NODE_NAME).is_err());
+        let f = write("inertial_odometry:\n  ros__parameters:\n    method: magic\n");
+        let e = Params::load(f.path(), DEFAULT_NODE_NAME).unwrap_err();
+        assert!(e.to_string().contains("unknown method `magic`"), "{e}");
+        let f = write("other:\n  ros__parameters: {}\n");
+        assert!(matches!(
+            Params::load(f.path(), DEFAULT_NODE_NAME),
+            Err(ParamsError::NoSection { .. })
+        ));
+    }
+}

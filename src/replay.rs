@@ -1,0 +1,335 @@
+//! The offline driver: streams a bag through the pipeline, once per method, and optionally
+//! writes `/odom`, `/path` and a copy of the ground truth to a new bag.
+//!
+//! It is a thin loop around [`Pipeline`], like the node, so what replay measures is what the node
+//! publishes.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use crate::bag::{Bag, BagError, BagMessage, BagWriter, TopicId, TopicInfo, TopicList};
+use crate::eval::{GroundTruth, GtPose};
+use crate::imu::ImuSample;
+use crate::msgs::{self, RosMessage};
+use crate::output::{PathBuilder, odometry};
+use crate::params::Params;
+use crate::pipeline::{Counters, Estimate, Pipeline};
+use crate::velocity::Method;
+
+/// Ground truth may be a pose or an odometry stream.
+pub const GROUND_TRUTH_TYPES: [&str; 2] = [msgs::PoseStamped::TYPE_NAME, msgs::Odometry::TYPE_NAME];
+
+/// Ground-truth samples further apart than this are a hole, not interpolated across, s.
+pub const GROUND_TRUTH_MAX_GAP: f64 = 0.25;
+
+#[derive(Debug, Clone)]
+pub struct Topics {
+    pub imu: String,
+    pub ground_truth: String,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        Topics {
+            imu: "/imu".into(),
+            ground_truth: "/ground_truth/pose".into(),
+        }
+    }
+}
+
+/// Where and how to write the output bag.
+#[derive(Debug, Clone)]
+pub struct OutputOptions {
+    pub path: PathBuf,
+    pub overwrite: bool,
+    pub odom_topic: String,
+    pub path_topic: String,
+}
+
+impl OutputOptions {
+    pub fn new(path: &Path, overwrite: bool) -> Self {
+        OutputOptions {
+            path: path.to_path_buf(),
+            overwrite,
+            odom_topic: "/odom".into(),
+            path_topic: "/path".into(),
+        }
+    }
+}
+
+/// What one replay produced. A damaged bag still yields everything read before the damage.
+#[derive(Debug)]
+pub struct ReplayResult {
+    pub bag: String,
+    pub imu_messages: u64,
+    /// IMU stream time covered, s.
+    pub imu_duration: f64,
+    pub counters: Counters,
+    /// Estimates per method, in the order asked.
+    pub runs: Vec<(Method, Vec<Estimate>)>,
+    pub ground_truth: Option<GroundTruth>,
+    /// The output bag, finalised.
+    pub output: Option<PathBuf>,
+    /// Why reading stopped before the end of the bag.
+    pub stopped: Option<BagError>,
+}
+
+struct OutputBag {
+    writer: BagWriter,
+    odom: TopicId,
+    path: TopicId,
+    path_builder: PathBuilder,
+    ground_truth: Option<TopicId>,
+    ground_truth_topic: String,
+    /// Ground truth held back until the estimates (window centres, ~0.5 s behind the IMU)
+    /// catch up, so the bag is written in time order.
+    pending: VecDeque<(u64, Vec<u8>)>,
+}
+
+impl OutputBag {
+    fn create(options: &OutputOptions, params: &Params, gt_topic: &str) -> Result<Self, BagError> {
+        let mut writer = BagWriter::create(&options.path, options.overwrite)?;
+        let odom = writer.add_topic(&options.odom_topic, msgs::Odometry::TYPE_NAME)?;
+        let path = writer.add_topic(&options.path_topic, msgs::Path::TYPE_NAME)?;
+        Ok(OutputBag {
+            writer,
+            odom,
+            path,
+            path_builder: PathBuilder::new(&params.output),
+            ground_truth: None,
+            ground_truth_topic: gt_topic.to_string(),
+            pending: VecDeque::new(),
+        })
+    }
+
+    fn copy_ground_truth(&mut self, m: &BagMessage) -> Result<(), BagError> {
+        if self.ground_truth.is_none() {
+            let id = self
+                .writer
+                .add_topic(&self.ground_truth_topic, m.type_name())?;
+            self.ground_truth = Some(id);
+        }
+        self.pending.push_back((m.log_time_ns, m.data.clone()));
+        Ok(())
+    }
+
+    fn flush_ground_truth(&mut self, until_ns: u64) -> Result<(), BagError> {
+        let Some(id) = self.ground_truth else {
+            return Ok(());
+        };
+        while let Some((t, _)) = self.pending.front()
+            && *t <= until_ns
+        {
+            if let Some((t, data)) = self.pending.pop_front() {
+                self.writer.write_raw(id, t, &data)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, e: &Estimate, params: &Params) -> Result<(), BagError> {
+        let t = e.stamp_ns.max(0) as u64;
+        self.flush_ground_truth(t)?;
+        self.writer
+            .write(self.odom, t, &odometry(e, &params.output))?;
+        if let Some(path) = self.path_builder.push(e) {
+            self.writer.write(self.path, t, &path)?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<PathBuf, BagError> {
+        if self.path_builder.has_unpublished() {
+            let path = self.path_builder.path();
+            let t = path.header.stamp.to_nanos() as u64;
+            self.writer.write(self.path, t, &path)?;
+        }
+        self.flush_ground_truth(u64::MAX)?;
+        self.writer.finish()
+    }
+}
+
+fn ground_truth_pose(m: &BagMessage, index: u64, path: &Path) -> Result<GtPose, BagError> {
+    let decode_error = |source| BagError::Decode {
+        path: path.to_path_buf(),
+        topic: m.topic().to_string(),
+        type_name: m.type_name().to_string(),
+        index,
+        source,
+    };
+    let (stamp, pose) = if m.type_name() == msgs::Odometry::TYPE_NAME {
+        let o = msgs::Odometry::from_cdr(&m.data).map_err(decode_error)?;
+        (o.header.stamp, o.pose.pose)
+    } else {
+        let p = msgs::PoseStamped::from_cdr(&m.data).map_err(decode_error)?;
+        (p.header.stamp, p.pose)
+    };
+    let o = pose.orientation;
+    Ok(GtPose {
+        stamp_ns: stamp.to_nanos(),
+        position: Vector3::new(pose.position.x, pose.position.y, pose.position.z),
+        orientation: UnitQuaternion::from_quaternion(Quaternion::new(o.w, o.x, o.y, o.z)),
+    })
+}
+
+/// State of one replay while the bag streams by.
+struct Replayer<'a> {
+    bag: &'a Bag,
+    topics: &'a Topics,
+    params: &'a Params,
+    pipelines: Vec<(Method, Pipeline, Vec<Estimate>)>,
+    out: Option<OutputBag>,
+    seen: BTreeMap<String, TopicInfo>,
+    gt_poses: Vec<GtPose>,
+    imu_messages: u64,
+    imu_span: Option<(i64, i64)>,
+    fresh: Vec<Estimate>,
+}
+
+impl Replayer<'_> {
+    fn wrong_type(&self, topic: &str, found: &str, expected: &str) -> BagError {
+        BagError::WrongType {
+            path: self.bag.path().to_path_buf(),
+            topic: topic.to_string(),
+            found: found.to_string(),
+            expected: expected.to_string(),
+            available: TopicList(self.seen.values().cloned().collect()),
+        }
+    }
+
+    fn handle(&mut self, m: &BagMessage) -> Result<(), BagError> {
+        let info = self
+            .seen
+            .entry(m.topic().to_string())
+            .or_insert_with(|| TopicInfo {
+                name: m.topic().to_string(),
+                type_name: m.type_name().to_string(),
+                count: Some(0),
+            });
+        let index = info.count.unwrap_or(0);
+        info.count = Some(index + 1);
+        if m.topic() == self.topics.imu {
+            if m.type_name() != msgs::Imu::TYPE_NAME {
+                return Err(self.wrong_type(m.topic(), m.type_name(), msgs::Imu::TYPE_NAME));
+            }
+            let imu = msgs::Imu::from_cdr(&m.data).map_err(|source| BagError::Decode {
+                path: self.bag.path().to_path_buf(),
+                topic: m.topic().to_string(),
+                type_name: m.type_name().to_string(),
+                index,
+                source,
+            })?;
+            self.imu(&ImuSample::from(&imu))
+        } else if m.topic() == self.topics.ground_truth {
+            if !GROUND_TRUTH_TYPES.contains(&m.type_name()) {
+                let expected = GROUND_TRUTH_TYPES.join(" or ");
+                return Err(self.wrong_type(m.topic(), m.type_name(), &expected));
+            }
+            self.gt_poses
+                .push(ground_truth_pose(m, index, self.bag.path())?);
+            self.out.as_mut().map_or(Ok(()), |o| o.copy_ground_truth(m))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn imu(&mut self, sample: &ImuSample) -> Result<(), BagError> {
+        self.imu_messages += 1;
+        let t = sample.stamp_ns;
+        self.imu_span = Some(self.imu_span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+        for (i, (_, pipeline, estimates)) in self.pipelines.iter_mut().enumerate() {
+            self.fresh.clear();
+            pipeline.push(sample, &mut self.fresh);
+            if i == 0
+                && let Some(out) = &mut self.out
+            {
+                for e in &self.fresh {
+                    out.write(e, self.params)?;
+                }
+            }
+            estimates.extend_from_slice(&self.fresh);
+        }
+        Ok(())
+    }
+}
+
+/// Replays `bag` through one pipeline per method. The output bag, if asked for, carries the
+/// first method's odometry. `progress` is called now and then with the messages read so far.
+pub fn replay(
+    bag: &Bag,
+    topics: &Topics,
+    methods: &[Method],
+    params: &Params,
+    output: Option<&OutputOptions>,
+    progress: &mut dyn FnMut(u64),
+) -> Result<ReplayResult, BagError> {
+    bag.check_topic(&topics.imu, &[msgs::Imu::TYPE_NAME])?;
+    // Ground truth is optional, but a ground-truth topic of the wrong type is a mistake.
+    if let Err(e @ BagError::WrongType { .. }) =
+        bag.check_topic(&topics.ground_truth, &GROUND_TRUTH_TYPES)
+    {
+        return Err(e);
+    }
+    let mut r = Replayer {
+        bag,
+        topics,
+        params,
+        pipelines: methods
+            .iter()
+            .map(|&m| {
+                let source = m.build(&params.pdr, params.pipeline.rate_hz);
+                (m, Pipeline::new(&params.pipeline, source), Vec::new())
+            })
+            .collect(),
+        out: output
+            .map(|o| OutputBag::create(o, params, &topics.ground_truth))
+            .transpose()?,
+        seen: BTreeMap::new(),
+        gt_poses: Vec::new(),
+        imu_messages: 0,
+        imu_span: None,
+        fresh: Vec::new(),
+    };
+    let mut stopped = None;
+    for (read, item) in (1u64..).zip(bag.messages()) {
+        if let Err(e) = item.and_then(|m| r.handle(&m)) {
+            stopped = Some(e);
+            break;
+        }
+        if read % 4096 == 0 {
+            progress(read);
+        }
+    }
+    if r.imu_messages == 0 && stopped.is_none() {
+        if let Some(out) = r.out {
+            out.writer.abandon();
+        }
+        return Err(BagError::MissingTopic {
+            path: bag.path().to_path_buf(),
+            topic: topics.imu.clone(),
+            available: TopicList(
+                bag.topics()
+                    .map_or_else(|| r.seen.into_values().collect(), <[TopicInfo]>::to_vec),
+            ),
+        });
+    }
+    let counters = r
+        .pipelines
+        .first()
+        .map(|(_, p, _)| p.counters())
+        .unwrap_or_default();
+    let output = r.out.map(OutputBag::finish).transpose()?;
+    Ok(ReplayResult {
+        bag: bag.name(),
+        imu_messages: r.imu_messages,
+        imu_duration: r.imu_span.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
+        counters,
+        runs: r.pipelines.into_iter().map(|(m, _, e)| (m, e)).collect(),
+        ground_truth: (!r.gt_poses.is_empty())
+            .then(|| GroundTruth::new(r.gt_poses, GROUND_TRUTH_MAX_GAP)),
+        output,
+        stopped,
+    })
+}

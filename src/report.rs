@@ -1,0 +1,202 @@
+//! Result tables: per-bag rows and a per-method summary, as text and as JSON.
+
+use serde_json::{Map, Value, json};
+
+use crate::eval::{EvalConfig, Metrics};
+
+/// One scored bag under one method.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub bag: String,
+    pub method: String,
+    pub metrics: Metrics,
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
+/// The JSON key of the short-horizon RTE, e.g. `rte_10s`.
+fn short_key(config: &EvalConfig) -> String {
+    format!("rte_{}s", config.rte_short_horizon)
+}
+
+/// Metric columns, in table order: (JSON key, header, value).
+fn columns(m: &Metrics, short: &str) -> [(String, String, f64); 4] {
+    [
+        ("ate".into(), "ATE m".into(), m.ate),
+        ("rte".into(), "RTE m".into(), m.rte),
+        (short.to_string(), format!("{short} m"), m.rte_short),
+        ("vel_rmse".into(), "vel RMSE m/s".into(), m.vel_rmse),
+    ]
+}
+
+/// Methods in first-seen order.
+fn methods(rows: &[Row]) -> Vec<&str> {
+    let mut out: Vec<&str> = Vec::new();
+    for r in rows {
+        if !out.contains(&r.method.as_str()) {
+            out.push(&r.method);
+        }
+    }
+    out
+}
+
+pub fn text(rows: &[Row], config: &EvalConfig) -> String {
+    let short = short_key(config);
+    let width = rows.iter().map(|r| r.bag.len()).max().unwrap_or(3).max(3);
+    let mut out = format!("{:<width$}  {:<12}", "bag", "method");
+    let header = |m: &Metrics| columns(m, &short).map(|(_, h, _)| h);
+    let dummy = rows.first().map(|r| r.metrics);
+    if let Some(m) = dummy {
+        for h in header(&m) {
+            out.push_str(&format!("  {h:>13}"));
+        }
+    }
+    out.push('\n');
+    for r in rows {
+        out.push_str(&format!("{:<width$}  {:<12}", r.bag, r.method));
+        for (_, _, v) in columns(&r.metrics, &short) {
+            out.push_str(&format!("  {v:>13.3}"));
+        }
+        out.push('\n');
+    }
+    let Some(m) = dummy else {
+        return out;
+    };
+    let bags = rows
+        .iter()
+        .map(|r| r.bag.as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    out.push_str(&format!(
+        "\nsummary over {bags} bags (RTE horizon {} s; mean / median)\n{:<12}",
+        config.rte_horizon, "method"
+    ));
+    for h in header(&m) {
+        out.push_str(&format!("  {h:>17}"));
+    }
+    out.push('\n');
+    for method in methods(rows) {
+        out.push_str(&format!("{method:<12}"));
+        for i in 0..4 {
+            let v = values(rows, method, i, &short);
+            out.push_str(&format!(
+                "  {:>17}",
+                format!("{:.3} / {:.3}", mean(&v), median(&v))
+            ));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+fn values(rows: &[Row], method: &str, column: usize, short: &str) -> Vec<f64> {
+    rows.iter()
+        .filter(|r| r.method == method)
+        .map(|r| columns(&r.metrics, short)[column].2)
+        .collect()
+}
+
+/// NaN (no velocity window had ground truth) becomes JSON null.
+fn number(v: f64) -> Value {
+    serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
+}
+
+pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
+    let short = short_key(config);
+    let bags: Vec<Value> = rows
+        .iter()
+        .map(|r| {
+            let mut o = Map::new();
+            o.insert("bag".into(), json!(r.bag));
+            o.insert("method".into(), json!(r.method));
+            for (key, _, v) in columns(&r.metrics, &short) {
+                o.insert(key, number(v));
+            }
+            o.insert("length_m".into(), number(r.metrics.length));
+            o.insert("gt_length_m".into(), number(r.metrics.gt_length));
+            o.insert("frames".into(), json!(r.metrics.frames));
+            o.insert("duration_s".into(), number(r.metrics.duration));
+            Value::Object(o)
+        })
+        .collect();
+    let summary: Vec<Value> = methods(rows)
+        .into_iter()
+        .map(|method| {
+            let mut o = Map::new();
+            o.insert("method".into(), json!(method));
+            let n = rows.iter().filter(|r| r.method == method).count();
+            o.insert("bags".into(), json!(n));
+            for (i, key) in ["ate", "rte", short.as_str(), "vel_rmse"]
+                .iter()
+                .enumerate()
+            {
+                let v = values(rows, method, i, &short);
+                o.insert(format!("{key}_mean"), number(mean(&v)));
+                o.insert(format!("{key}_median"), number(median(&v)));
+            }
+            Value::Object(o)
+        })
+        .collect();
+    json!({
+        "units": "metres, metres per second",
+        "rte_horizon_s": config.rte_horizon,
+        "rte_short_horizon_s": config.rte_short_horizon,
+        "bags": bags,
+        "summary": summary,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(bag: &str, method: &str, ate: f64) -> Row {
+        Row {
+            bag: bag.into(),
+            method: method.into(),
+            metrics: Metrics {
+                ate,
+                rte: 2.0 * ate,
+                rte_short: 0.5,
+                vel_rmse: f64::NAN,
+                length: 3.0,
+                gt_length: 4.0,
+                frames: 10,
+                duration: 1.0,
+            },
+        }
+    }
+
+    #[test]
+    fn summary_has_mean_and_median_per_method() {
+        let rows = [
+            row("a", "pdr", 1.0),
+            row("b", "pdr", 2.0),
+            row("c", "pdr", 6.0),
+        ];
+        let j = json(&rows, &EvalConfig::default());
+        let s = &j["summary"][0];
+        assert_eq!(s["method"], "pdr");
+        assert_eq!(s["ate_mean"], 3.0);
+        assert_eq!(s["ate_median"], 2.0);
+        assert_eq!(s["rte_10s_mean"], 0.5);
+        assert!(s["vel_rmse_mean"].is_null());
+        assert_eq!(j["bags"][2]["rte"], 12.0);
+        let t = text(&rows, &EvalConfig::default());
+        assert!(t.contains("summary over 3 bags"), "{t}");
+        assert!(t.contains("3.000 / 2.000"), "{t}");
+    }
+}

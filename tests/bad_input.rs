@@ -1,0 +1,163 @@
+//! Bad input on the command line: one clear error line and a non-zero exit, never a panic, and
+//! whatever could be read is kept.
+
+mod common;
+
+use std::path::Path;
+use std::process::Output;
+
+use inertial_odometry::bag::{Bag, BagWriter};
+use inertial_odometry::msgs::{PoseStamped, RosMessage};
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Exactly one line starting `error:`, no panic, exit code 1.
+fn assert_clean_failure(o: &Output, expect: &str) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{err}");
+    assert!(errors[0].contains(expect), "{err}");
+}
+
+fn val_mcap() -> std::path::PathBuf {
+    let dir = &common::val_bags()[0];
+    dir.join(format!(
+        "{}.mcap",
+        dir.file_name().unwrap().to_str().unwrap()
+    ))
+}
+
+#[test]
+fn truncated_mcap_replays_what_it_can_then_fails_saying_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(val_mcap()).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 60 / 100]).unwrap();
+    let out_bag = dir.path().join("out");
+    let o = common::run(&[
+        "replay",
+        cut.to_str().unwrap(),
+        "--out",
+        out_bag.to_str().unwrap(),
+    ]);
+    assert_clean_failure(&o, "ended in the middle of a record");
+    let err = stderr(&o);
+    assert!(err.contains("unreadable MCAP after"), "{err}");
+    // The part before the damage is scored and written to a valid bag.
+    assert!(String::from_utf8_lossy(&o.stdout).contains("summary over 1 bags"));
+    let written = Bag::open(&out_bag).unwrap();
+    let odom = written
+        .topics()
+        .unwrap()
+        .iter()
+        .find(|t| t.name == "/odom")
+        .unwrap()
+        .count
+        .unwrap();
+    // 60 % of the bytes holds about 60 % of two minutes: well over 1000 outputs at 20 Hz.
+    assert!((1000..2370).contains(&odom), "{odom}");
+    assert_eq!(written.messages().filter(|m| m.is_err()).count(), 0);
+}
+
+#[test]
+fn empty_directory_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    for cmd in ["replay", "eval"] {
+        let o = common::run(&[cmd, dir.path().to_str().unwrap()]);
+        assert_clean_failure(&o, "no");
+    }
+    let o = common::run(&["replay", dir.path().to_str().unwrap()]);
+    assert_clean_failure(&o, "no .mcap file");
+}
+
+#[test]
+fn missing_path_is_a_clear_error() {
+    let o = common::run(&["replay", "/nonexistent/bag"]);
+    assert_clean_failure(&o, "no such file or directory");
+}
+
+/// A bag with ground truth only, written as a bare .mcap.
+fn bag_without_imu(path: &Path) {
+    let mut w = BagWriter::create(path, false).unwrap();
+    let id = w
+        .add_topic("/ground_truth/pose", PoseStamped::TYPE_NAME)
+        .unwrap();
+    for i in 0..10u64 {
+        w.write(id, i * 1_000_000, &PoseStamped::default()).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn bag_without_imu_names_the_topics_it_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("gt_only.mcap");
+    bag_without_imu(&bag);
+    let o = common::run(&["replay", bag.to_str().unwrap()]);
+    assert_clean_failure(
+        &o,
+        "no topic /imu; the bag has /ground_truth/pose (geometry_msgs/msg/PoseStamped) x10",
+    );
+}
+
+#[test]
+fn wrong_topic_type_names_what_was_found() {
+    let bag = &common::val_bags()[0];
+    let o = common::run(&[
+        "replay",
+        bag.to_str().unwrap(),
+        "--imu-topic",
+        "/ground_truth/pose",
+    ]);
+    assert_clean_failure(
+        &o,
+        "is geometry_msgs/msg/PoseStamped, expected sensor_msgs/msg/Imu",
+    );
+    let o = common::run(&["replay", bag.to_str().unwrap(), "--gt-topic", "/imu"]);
+    assert_clean_failure(
+        &o,
+        "expected geometry_msgs/msg/PoseStamped or nav_msgs/msg/Odometry",
+    );
+}
+
+#[test]
+fn existing_output_is_not_overwritten_unless_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_bag = dir.path().join("out");
+    std::fs::create_dir(&out_bag).unwrap();
+    std::fs::write(out_bag.join("keep"), "data").unwrap();
+    let bag = common::val_bags()[0].to_str().unwrap().to_string();
+    let o = common::run(&["replay", &bag, "--out", out_bag.to_str().unwrap()]);
+    assert_clean_failure(&o, "already exists");
+    assert!(out_bag.join("keep").exists());
+    let o = common::run(&[
+        "replay",
+        &bag,
+        "--out",
+        out_bag.to_str().unwrap(),
+        "--overwrite",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!out_bag.join("keep").exists());
+    assert!(Bag::open(&out_bag).is_ok());
+}
+
+#[test]
+fn unknown_method_and_bad_parameters_are_clear_errors() {
+    let bag = common::val_bags()[0].to_str().unwrap().to_string();
+    let o = common::run(&["replay", &bag, "--method", "magic"]);
+    assert_clean_failure(&o, "unknown method `magic`");
+    let dir = tempfile::tempdir().unwrap();
+    let params = dir.path().join("p.yaml");
+    std::fs::write(
+        &params,
+        "inertial_odometry:\n  ros__parameters:\n    pipeline: {stride: 0}\n",
+    )
+    .unwrap();
+    let o = common::run(&["replay", &bag, "--params", params.to_str().unwrap()]);
+    assert_clean_failure(&o, "pipeline.stride");
+}

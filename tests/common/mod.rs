@@ -1,0 +1,55 @@
+//! Helpers shared by the integration tests: the shared real bags and the built binary.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// `../shared/data/tyrex` beside the checkout; the tests need it and say so when it is missing.
+pub fn tyrex() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/tyrex");
+    assert!(
+        p.join("val").is_dir(),
+        "the shared recordings are expected at {} (../shared beside the checkout)",
+        p.display()
+    );
+    p
+}
+
+/// One val bag per phone (Nexus 5 ~199 Hz, iPhone 4S ~107 Hz, iPhone 5 ~94 Hz).
+pub fn val_bags() -> Vec<PathBuf> {
+    [
+        "Jakob_Nexus5_Dist_Texting",
+        "Guillaume_iPhone4S_NoDist_Swinging",
+        "Jakob_iPhone5_NoDist_BackPocket",
+    ]
+    .iter()
+    .map(|n| tyrex().join("val").join(n))
+    .collect()
+}
+
+pub fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_inertial_odometry"))
+        .args(args)
+        .output()
+        .expect("run the inertial_odometry binary")
+}
+
+/// The project's Python with the test peers (scripts/setup-python.sh makes it).
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("IO_PYTHON").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"),
+        PathBuf::from,
+    );
+    assert!(
+        p.exists(),
+        "{} missing: run scripts/setup-python.sh (scripts/test.sh does)",
+        p.display()
+    );
+    p
+}
+
+pub fn python_script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/python")
+        .join(name)
+}

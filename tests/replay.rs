@@ -1,0 +1,186 @@
+//! `replay` and `eval` on the shared real bags: what the output bag holds and what the metrics say.
+
+mod common;
+
+use inertial_odometry::bag::Bag;
+use inertial_odometry::eval::{EvalConfig, evaluate};
+use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage};
+use inertial_odometry::params::Params;
+use inertial_odometry::replay::{OutputOptions, Topics, replay};
+use inertial_odometry::velocity::Method;
+
+#[test]
+fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let bag = Bag::open(&common::val_bags()[0]).unwrap();
+    let params = Params::default();
+    let result = replay(
+        &bag,
+        &Topics::default(),
+        &[Method::Pdr],
+        &params,
+        Some(&OutputOptions::new(&out, false)),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(result.stopped.is_none());
+    let estimates = &result.runs[0].1;
+    // 119.5 s at 20 Hz, less the first window's second.
+    assert!(
+        (2350..2380).contains(&estimates.len()),
+        "{}",
+        estimates.len()
+    );
+
+    let written = Bag::open(&out).unwrap();
+    let topics = written.topics().unwrap();
+    let count = |name: &str| topics.iter().find(|t| t.name == name).and_then(|t| t.count);
+    assert_eq!(count("/odom"), Some(estimates.len() as u64));
+    assert_eq!(
+        count("/ground_truth/pose"),
+        bag.topics()
+            .unwrap()
+            .iter()
+            .find(|t| t.name == "/ground_truth/pose")
+            .unwrap()
+            .count
+    );
+    let paths = count("/path").unwrap();
+    assert!((118..=121).contains(&paths), "one path a second: {paths}");
+
+    let mut last_log = 0;
+    let mut odoms = Vec::new();
+    let mut last_path = None;
+    for m in written.messages() {
+        let m = m.unwrap();
+        assert!(
+            m.log_time_ns >= last_log,
+            "log times run backwards on {}",
+            m.topic()
+        );
+        last_log = m.log_time_ns;
+        match m.topic() {
+            "/odom" => odoms.push(Odometry::from_cdr(&m.data).unwrap()),
+            "/path" => last_path = Some(PathMsg::from_cdr(&m.data).unwrap()),
+            "/ground_truth/pose" => {
+                PoseStamped::from_cdr(&m.data).unwrap();
+            }
+            other => panic!("unexpected topic {other}"),
+        }
+    }
+    for (o, e) in odoms.iter().zip(estimates) {
+        assert_eq!(o.header.stamp.to_nanos(), e.stamp_ns);
+        assert_eq!(o.header.frame_id, "odom");
+        assert_eq!(o.child_frame_id, "base_link");
+        assert_eq!(
+            (o.pose.pose.position.x, o.pose.pose.position.y),
+            (e.position.x, e.position.y)
+        );
+        assert!(o.twist.covariance[0] > 0.0 && o.pose.covariance[0] > 0.0);
+        // The twist is the world velocity seen from the body: same speed.
+        let t = o.twist.twist.linear;
+        let body_speed = (t.x * t.x + t.y * t.y + t.z * t.z).sqrt();
+        assert!((body_speed - e.velocity.norm()).abs() < 1e-9);
+    }
+    let path = last_path.unwrap();
+    let last = path.poses.last().unwrap();
+    let odom = odoms.last().unwrap();
+    assert_eq!(
+        last.header.stamp, odom.header.stamp,
+        "the final path ends at the last odometry"
+    );
+    assert_eq!(last.pose, odom.pose.pose);
+    assert!(path.poses.len() <= params.output.path_max_poses);
+}
+
+/// Standing still, the velocity error is the ground truth's own window speed: computed here
+/// independently from the ground-truth poses.
+#[test]
+fn zero_method_velocity_error_is_the_ground_truth_speed() {
+    let bag = Bag::open(&common::val_bags()[1]).unwrap();
+    let r = replay(
+        &bag,
+        &Topics::default(),
+        &[Method::Zero],
+        &Params::default(),
+        None,
+        &mut |_| {},
+    )
+    .unwrap();
+    let gt = r.ground_truth.as_ref().unwrap();
+    let estimates = &r.runs[0].1;
+    let e = evaluate(estimates, gt, &EvalConfig::default()).unwrap();
+    let mut sum = 0.0;
+    let mut n = 0;
+    for est in estimates {
+        if let (Some(a), Some(b)) = (
+            gt.position_at(est.window_first_ns),
+            gt.position_at(est.window_last_ns),
+        ) {
+            let dt = (est.window_last_ns - est.window_first_ns) as f64 * 1e-9;
+            sum += ((b - a) / dt).norm_squared();
+            n += 1;
+        }
+    }
+    assert!(n > 2000);
+    assert!((e.metrics.vel_rmse - (sum / n as f64).sqrt()).abs() < 1e-12);
+    assert!(
+        e.metrics.vel_rmse > 0.5,
+        "a walker moves: {}",
+        e.metrics.vel_rmse
+    );
+    // Never moving, the aligned estimate sits on the first ground-truth position.
+    assert!(
+        e.frames
+            .iter()
+            .all(|f| (f.estimate - e.frames[0].estimate).norm() < 1e-12)
+    );
+}
+
+#[test]
+fn eval_prints_every_bag_and_writes_the_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("val.json");
+    let val = common::tyrex().join("val");
+    let out = common::run(&[
+        "eval",
+        val.to_str().unwrap(),
+        "--method",
+        "zero,pdr",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("summary over 12 bags"), "{text}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let bags = j["bags"].as_array().unwrap();
+    assert_eq!(bags.len(), 24);
+    for b in bags {
+        for key in ["ate", "rte", "rte_10s", "vel_rmse"] {
+            assert!(b[key].as_f64().unwrap() > 0.0, "{key} in {b}");
+        }
+    }
+    let zero = j["summary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["method"] == "zero")
+        .unwrap();
+    // method.md: standing still scores about 2 m ATE, 2.4 m RTE, 2.6 m RTE@10 s, 0.79 m/s on val.
+    for (key, expected) in [
+        ("ate_mean", 2.0),
+        ("rte_mean", 2.4),
+        ("rte_10s_mean", 2.6),
+        ("vel_rmse_mean", 0.79),
+    ] {
+        let v = zero[key].as_f64().unwrap();
+        assert!((v - expected).abs() < 0.1 * expected, "{key} = {v}");
+    }
+}
