@@ -164,3 +164,99 @@ impl Pipeline {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::resample::Window;
+    use nalgebra::Vector3;
+
+    struct Constant(Vector2<f64>);
+
+    impl VelocitySource for Constant {
+        fn velocity(&mut self, _window: &Window<'_>) -> Vector2<f64> {
+            self.0
+        }
+    }
+
+    fn sample(stamp_ns: i64) -> ImuSample {
+        ImuSample {
+            stamp_ns,
+            gyro: Vector3::zeros(),
+            accel: Vector3::new(0.0, 0.0, 9.81),
+            orientation: Some(UnitQuaternion::identity()),
+        }
+    }
+
+    fn pipeline() -> Pipeline {
+        Pipeline::new(
+            &PipelineConfig::default(),
+            Box::new(Constant(Vector2::new(1.0, 0.0))),
+        )
+    }
+
+    #[test]
+    fn outputs_come_every_stride_stamped_at_window_centres() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        for i in 0..400 {
+            assert_eq!(p.push(&sample(i * 5_000_000), &mut out), Outcome::Accepted);
+        }
+        // Windows end at samples 199, 209, ..., 399: 21 outputs, 50 ms apart.
+        assert_eq!(out.len(), 21);
+        assert_eq!(out[0].stamp_ns, 199 * 5_000_000 / 2);
+        assert!(
+            out.windows(2)
+                .all(|w| w[1].stamp_ns - w[0].stamp_ns == 50_000_000)
+        );
+        assert_eq!(out[0].position, Vector2::zeros());
+        assert!(
+            (out[20].position.x - 1.0).abs() < 1e-12,
+            "20 x 50 ms at 1 m/s"
+        );
+    }
+
+    #[test]
+    fn bad_samples_are_dropped_and_counted() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        p.push(&sample(0), &mut out);
+        let mut nan = sample(5_000_000);
+        nan.gyro.x = f64::NAN;
+        assert_eq!(p.push(&nan, &mut out), Outcome::DroppedNonFinite);
+        let mut blind = sample(5_000_000);
+        blind.orientation = None;
+        assert_eq!(p.push(&blind, &mut out), Outcome::DroppedNoOrientation);
+        assert_eq!(p.push(&sample(0), &mut out), Outcome::DroppedOutOfOrder);
+        assert_eq!(p.push(&sample(5_000_000), &mut out), Outcome::Accepted);
+        let c = p.counters();
+        assert_eq!(
+            (c.accepted, c.non_finite, c.no_orientation, c.out_of_order),
+            (2, 1, 1, 1)
+        );
+        assert_eq!(c.dropped(), 3);
+    }
+
+    #[test]
+    fn a_gap_restarts_the_window_and_holds_position() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        for i in 0..300 {
+            p.push(&sample(i * 5_000_000), &mut out);
+        }
+        let before = *out.last().unwrap();
+        out.clear();
+        let resume = 300 * 5_000_000 + 2_000_000_000;
+        let Outcome::AcceptedAfterGap(gap) = p.push(&sample(resume), &mut out) else {
+            panic!("the hole is not reported");
+        };
+        assert!((gap - 2.005).abs() < 1e-9);
+        for i in 1..220 {
+            p.push(&sample(resume + i * 5_000_000), &mut out);
+        }
+        // A full new window is needed; its first output keeps the position from before the gap.
+        assert_eq!(out[0].stamp_ns, resume + 199 * 5_000_000 / 2);
+        assert_eq!(out[0].position, before.position);
+        assert_eq!(p.counters().gaps, 1);
+    }
+}

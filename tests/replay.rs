@@ -184,3 +184,64 @@ fn eval_prints_every_bag_and_writes_the_json() {
         assert!((v - expected).abs() < 0.1 * expected, "{key} = {v}");
     }
 }
+
+/// Ground truth published as nav_msgs/Odometry scores exactly as the same poses as PoseStamped.
+#[test]
+fn ground_truth_may_be_odometry() {
+    use inertial_odometry::bag::BagWriter;
+    use inertial_odometry::msgs::{Imu, PoseWithCovariance};
+    let dir = tempfile::tempdir().unwrap();
+    let source = Bag::open(&common::val_bags()[2]).unwrap();
+    let converted = dir.path().join("odom_gt.mcap");
+    let mut w = BagWriter::create(&converted, false).unwrap();
+    let imu = w.add_topic("/imu", Imu::TYPE_NAME).unwrap();
+    let gt = w.add_topic("/mocap/odom", Odometry::TYPE_NAME).unwrap();
+    for m in source.messages() {
+        let m = m.unwrap();
+        if m.topic() == "/imu" {
+            w.write_raw(imu, m.log_time_ns, &m.data).unwrap();
+        } else {
+            let p = PoseStamped::from_cdr(&m.data).unwrap();
+            let o = Odometry {
+                header: p.header,
+                child_frame_id: "phone".into(),
+                pose: PoseWithCovariance {
+                    pose: p.pose,
+                    covariance: [0.0; 36],
+                },
+                twist: inertial_odometry::msgs::TwistWithCovariance {
+                    twist: Default::default(),
+                    covariance: [0.0; 36],
+                },
+            };
+            w.write(gt, m.log_time_ns, &o).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    let score = |bag: &Bag, topics: &Topics| {
+        let r = replay(
+            bag,
+            topics,
+            &[Method::Pdr],
+            &Params::default(),
+            None,
+            &mut |_| {},
+        )
+        .unwrap();
+        evaluate(
+            &r.runs[0].1,
+            r.ground_truth.as_ref().unwrap(),
+            &EvalConfig::default(),
+        )
+        .unwrap()
+        .metrics
+    };
+    let odom_topics = Topics {
+        imu: "/imu".into(),
+        ground_truth: "/mocap/odom".into(),
+    };
+    assert_eq!(
+        score(&Bag::open(&converted).unwrap(), &odom_topics),
+        score(&source, &Topics::default())
+    );
+}
