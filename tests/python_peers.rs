@@ -30,7 +30,7 @@ fn ate_and_rte_agree_with_evo_ape_and_evo_rpe() {
         let name = bag.file_name().unwrap().to_str().unwrap();
         let json = dir.path().join(format!("{name}.json"));
         let tum = dir.path().join("tum");
-        let out = common::run(&[
+        common::run_ok(&[
             "replay",
             bag.to_str().unwrap(),
             "--method",
@@ -40,13 +40,7 @@ fn ate_and_rte_agree_with_evo_ape_and_evo_rpe() {
             "--json",
             json.to_str().unwrap(),
         ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let ours: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let ours = common::read_json(&json);
         let ours = &ours["bags"][0];
         let gt = tum.join(format!("{name}.gt.tum"));
         let est = tum.join(format!("{name}.pdr.tum"));
@@ -77,7 +71,7 @@ fn replay_output_opens_in_rosbags_mcap_ros2_and_evo() {
     let dir = tempfile::tempdir().unwrap();
     let out_bag = dir.path().join("replayed");
     let bag = &common::val_bags()[2];
-    let out = common::run(&[
+    common::run_ok(&[
         "replay",
         bag.to_str().unwrap(),
         "--method",
@@ -85,11 +79,6 @@ fn replay_output_opens_in_rosbags_mcap_ros2_and_evo() {
         "--out",
         out_bag.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let seen = python(&[
         common::python_script("check_bag.py").to_str().unwrap(),
         out_bag.to_str().unwrap(),

@@ -143,7 +143,7 @@ fn eval_prints_every_bag_and_writes_the_json() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("val.json");
     let val = common::tyrex().join("val");
-    let out = common::run(&[
+    let out = common::run_ok(&[
         "eval",
         val.to_str().unwrap(),
         "--method",
@@ -151,15 +151,9 @@ fn eval_prints_every_bag_and_writes_the_json() {
         "--json",
         json.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("summary over 12 bags"), "{text}");
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let j = common::read_json(&json);
     let bags = j["bags"].as_array().unwrap();
     assert_eq!(bags.len(), 24);
     for b in bags {

@@ -34,6 +34,21 @@ pub fn run(args: &[&str]) -> Output {
         .expect("run the inertial_odometry binary")
 }
 
+/// Runs the binary and requires success, showing its stderr otherwise.
+pub fn run_ok(args: &[&str]) -> Output {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("read JSON")).expect("parse JSON")
+}
+
 /// The project's Python with the test peers (scripts/setup-python.sh makes it).
 pub fn python() -> PathBuf {
     let p = std::env::var_os("IO_PYTHON").map_or_else(
