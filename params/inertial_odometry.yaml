@@ -22,3 +22,7 @@ inertial_odometry:
       velocity_std: 0.5   # m/s per horizontal component (twist covariance)
       position_variance_per_metre: 0.05  # m^2 per m travelled (pose covariance)
       orientation_variance: [0.01, 0.01, 0.1]  # rad^2 roll, pitch, yaw
+    weights:
+      # Relative paths: from the working directory if the file is there, else the project's own.
+      ronin_resnet: params/ronin-resnet.bpk
+      res2net_cbam: params/res2net-cbam.bpk

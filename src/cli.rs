@@ -1,17 +1,20 @@
 //! The command line: `replay` one bag, `eval` a directory of bags.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::bag::{Bag, BagError};
 use crate::eval::{EvalConfig, EvalError, evaluate, tum};
+use crate::nets::weights::Architecture;
+use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
-use crate::replay::{OutputOptions, ReplayResult, Topics, replay};
+use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
 use crate::report::{self, Row};
+use crate::train::{TrainConfig, TrainError, train};
 use crate::velocity::{Method, UnknownMethod};
 
 #[derive(Debug, Parser)]
@@ -32,6 +35,48 @@ pub enum Command {
     Replay(ReplayArgs),
     /// Evaluate every bag under a directory, for one or more methods.
     Eval(EvalArgs),
+    /// Train a velocity network on bags with ground truth (checkpoints every epoch; resumable).
+    Train(TrainArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// ronin-resnet or res2net-cbam.
+    #[arg(long)]
+    pub network: String,
+    /// Run directory: checkpoints, the training log and the best weights (NETWORK.bpk/.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out from its last checkpoint (same settings; --epochs may grow).
+    #[arg(long)]
+    pub resume: bool,
+    #[arg(long, default_value = "../shared/data/tyrex/train")]
+    pub train_dir: PathBuf,
+    #[arg(long, default_value = "../shared/data/tyrex/val")]
+    pub val_dir: PathBuf,
+    #[arg(long, default_value_t = 100)]
+    pub epochs: usize,
+    /// Windows drawn at random per epoch (a full pass is ~120 k windows).
+    #[arg(long, default_value_t = 12_800)]
+    pub epoch_windows: usize,
+    #[arg(long, default_value_t = 128)]
+    pub batch_size: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// ReduceLROnPlateau patience, epochs.
+    #[arg(long, default_value_t = 10)]
+    pub patience: usize,
+    /// Samples between training windows.
+    #[arg(long, default_value_t = 10)]
+    pub stride: usize,
+    /// Samples between validation windows (20 = 10 Hz).
+    #[arg(long, default_value_t = 20)]
+    pub val_stride: usize,
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// CBAM placement of the paper's network (Table I ablation): p1, p2, p3 or p4.
+    #[arg(long, default_value = "p4")]
+    pub cbam: String,
 }
 
 #[derive(Debug, Args)]
@@ -90,6 +135,10 @@ pub enum CliError {
     Bag(#[from] BagError),
     #[error(transparent)]
     Params(#[from] ParamsError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Train(#[from] TrainError),
     #[error(transparent)]
     Method(#[from] UnknownMethod),
     #[error("{bag}: {source}")]
@@ -265,7 +314,7 @@ pub fn run_replay(args: &ReplayArgs) -> Result<(), CliError> {
 }
 
 /// Bags under `dir`: rosbag2 directories (with metadata.yaml) and loose .mcap files.
-fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
+pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
     if !dir.exists() {
         return Err(BagError::NotFound(dir.to_path_buf()).into());
     }
@@ -306,7 +355,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     }
     // Bags are independent: one worker per core, results kept in bag order.
     let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<ReplayResult, BagError>>>> =
+    let results: Mutex<Vec<Option<Result<ReplayResult, ReplayError>>>> =
         Mutex::new((0..bags.len()).map(|_| None).collect());
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
     std::thread::scope(|s| {
@@ -315,7 +364,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(path) = bags.get(i) else { break };
-                    let r = Bag::open(path).and_then(|bag| {
+                    let r = Bag::open(path).map_err(ReplayError::from).and_then(|bag| {
                         replay(&bag, &topics, &methods, &params, None, &mut |_| {})
                     });
                     bar.inc(1);
@@ -356,5 +405,101 @@ pub fn run(cli: &Cli) -> Result<(), CliError> {
     match &cli.command {
         Command::Replay(a) => run_replay(a),
         Command::Eval(a) => run_eval(a),
+        Command::Train(a) => run_train(a),
     }
+}
+
+fn architecture(args: &TrainArgs) -> Result<Architecture, CliError> {
+    let cbam = match args.cbam.as_str() {
+        "p1" => CbamPlacement::P1,
+        "p2" => CbamPlacement::P2,
+        "p3" => CbamPlacement::P3,
+        "p4" => CbamPlacement::P4,
+        other => {
+            return Err(CliError::Usage(format!(
+                "--cbam {other}: use p1, p2, p3 or p4"
+            )));
+        }
+    };
+    match args.network.as_str() {
+        "ronin-resnet" => Ok(Architecture::RoninResnet(RoninResNetConfig::new())),
+        "res2net-cbam" => Ok(Architecture::Res2netCbam(
+            Res2NetCbamConfig::new().with_cbam(cbam),
+        )),
+        other => Err(CliError::Usage(format!(
+            "--network {other}: use ronin-resnet or res2net-cbam"
+        ))),
+    }
+}
+
+pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
+    let config = TrainConfig {
+        architecture: architecture(args)?,
+        train_dir: args.train_dir.clone(),
+        val_dir: args.val_dir.clone(),
+        epochs: args.epochs,
+        epoch_windows: args.epoch_windows,
+        batch_size: args.batch_size,
+        learning_rate: args.lr,
+        lr_factor: 0.1,
+        lr_patience: args.patience,
+        stride: args.stride,
+        val_stride: args.val_stride,
+        seed: args.seed,
+        pipeline: crate::pipeline::PipelineConfig::default(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    // A second Ctrl-C while the checkpoint is written kills the process as usual.
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+        eprintln!("stopping after this batch (checkpointing)...");
+    });
+    let log_path = args.out.join("train.log");
+    std::fs::create_dir_all(&args.out).map_err(|source| CliError::Io {
+        path: args.out.clone(),
+        source,
+    })?;
+    let mut log_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|source| CliError::Io {
+            path: log_path.clone(),
+            source,
+        })?;
+    let bar = ProgressBar::new(0);
+    if let Ok(style) =
+        ProgressStyle::with_template("{bar:30} {pos}/{len} batches [{elapsed}<{eta}] {msg}")
+    {
+        bar.set_style(style);
+    }
+    let mut log = |line: &str| {
+        bar.println(line);
+        use std::io::Write;
+        let _ = writeln!(log_file, "{line}");
+    };
+    let state = train(
+        &config,
+        &args.out,
+        args.resume,
+        stop,
+        &mut log,
+        &mut |b, n| {
+            bar.set_length(n as u64);
+            bar.set_position(b as u64);
+        },
+    )?;
+    bar.finish_and_clear();
+    eprintln!(
+        "trained {} epochs in {:.0} s; best weights: {}",
+        state.epoch,
+        state.seconds,
+        args.out
+            .join(format!("{}.bpk", config.architecture.name()))
+            .display()
+    );
+    Ok(())
 }

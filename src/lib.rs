@@ -6,10 +6,12 @@
 pub mod align;
 pub mod bag;
 pub mod cli;
+pub mod dataset;
 pub mod eval;
 pub mod imu;
 pub mod integrate;
 pub mod msgs;
+pub mod nets;
 pub mod output;
 pub mod params;
 pub mod pdr;
@@ -17,4 +19,5 @@ pub mod pipeline;
 pub mod replay;
 pub mod report;
 pub mod resample;
+pub mod train;
 pub mod velocity;

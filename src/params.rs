@@ -17,11 +17,39 @@ pub const DEFAULT_NODE_NAME: &str = "inertial_odometry";
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Params {
-    /// Velocity source: `zero` or `pdr`.
+    /// Velocity source: `zero`, `pdr`, `ronin-resnet` or `res2net-cbam`.
     pub method: String,
     pub pipeline: PipelineConfig,
     pub pdr: PdrConfig,
     pub output: OutputConfig,
+    pub weights: WeightsPaths,
+}
+
+/// Where the networks' weights are. Relative paths are taken from the working directory if the
+/// file is there, else from the project's own directory (where the shipped weights live).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WeightsPaths {
+    pub ronin_resnet: PathBuf,
+    pub res2net_cbam: PathBuf,
+}
+
+impl Default for WeightsPaths {
+    fn default() -> Self {
+        WeightsPaths {
+            ronin_resnet: "params/ronin-resnet.bpk".into(),
+            res2net_cbam: "params/res2net-cbam.bpk".into(),
+        }
+    }
+}
+
+impl WeightsPaths {
+    pub fn path(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() || p.exists() {
+            return p.to_path_buf();
+        }
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+    }
 }
 
 impl Default for Params {
@@ -31,6 +59,7 @@ impl Default for Params {
             pipeline: PipelineConfig::default(),
             pdr: PdrConfig::default(),
             output: OutputConfig::default(),
+            weights: WeightsPaths::default(),
         }
     }
 }

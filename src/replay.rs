@@ -9,10 +9,11 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use crate::bag::{Bag, BagError, BagMessage, BagWriter, TopicId, TopicInfo, TopicList};
+use crate::bag::{Bag, BagError, BagMessage, BagWriter, Messages, TopicId, TopicInfo, TopicList};
 use crate::eval::{GroundTruth, GtPose};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
+use crate::nets::weights::WeightsError;
 use crate::output::{PathBuilder, odometry};
 use crate::params::Params;
 use crate::pipeline::{Counters, Estimate, Pipeline};
@@ -37,6 +38,14 @@ impl Default for Topics {
             ground_truth: "/ground_truth/pose".into(),
         }
     }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
 }
 
 /// Where and how to write the output bag.
@@ -174,21 +183,65 @@ fn ground_truth_pose(m: &BagMessage, index: u64, path: &Path) -> Result<GtPose, 
     })
 }
 
-/// State of one replay while the bag streams by.
-struct Replayer<'a> {
-    bag: &'a Bag,
-    topics: &'a Topics,
-    params: &'a Params,
-    pipelines: Vec<(Method, Pipeline, Vec<Estimate>)>,
-    out: Option<OutputBag>,
-    seen: BTreeMap<String, TopicInfo>,
-    gt_poses: Vec<GtPose>,
-    imu_messages: u64,
-    imu_span: Option<(i64, i64)>,
-    fresh: Vec<Estimate>,
+/// One decoded input of interest.
+pub enum Sample {
+    Imu(ImuSample),
+    /// A ground-truth pose, with its message for copying into an output bag.
+    GroundTruth(GtPose, BagMessage),
 }
 
-impl Replayer<'_> {
+/// The IMU and ground-truth samples of a bag, decoded and type-checked as they stream by.
+/// Shared by replay and training, so both read bags the same way.
+pub struct Samples<'a> {
+    bag: &'a Bag,
+    topics: &'a Topics,
+    messages: Messages,
+    seen: BTreeMap<String, TopicInfo>,
+    imu_messages: u64,
+    failed: bool,
+}
+
+impl<'a> Samples<'a> {
+    /// Checks the declared topics up front (where the bag declares them).
+    pub fn new(bag: &'a Bag, topics: &'a Topics) -> Result<Self, BagError> {
+        bag.check_topic(&topics.imu, &[msgs::Imu::TYPE_NAME])?;
+        // Ground truth is optional, but a ground-truth topic of the wrong type is a mistake.
+        if let Err(e @ BagError::WrongType { .. }) =
+            bag.check_topic(&topics.ground_truth, &GROUND_TRUTH_TYPES)
+        {
+            return Err(e);
+        }
+        Ok(Samples {
+            bag,
+            topics,
+            messages: bag.messages(),
+            seen: BTreeMap::new(),
+            imu_messages: 0,
+            failed: false,
+        })
+    }
+
+    /// Messages read so far (all topics).
+    pub fn messages_read(&self) -> u64 {
+        self.messages.read_count()
+    }
+
+    /// After a clean end of the stream: an error if the bag held no IMU message.
+    pub fn finish(self) -> Result<u64, BagError> {
+        if self.imu_messages > 0 || self.failed {
+            return Ok(self.imu_messages);
+        }
+        Err(BagError::MissingTopic {
+            path: self.bag.path().to_path_buf(),
+            topic: self.topics.imu.clone(),
+            available: TopicList(
+                self.bag
+                    .topics()
+                    .map_or_else(|| self.seen.into_values().collect(), <[TopicInfo]>::to_vec),
+            ),
+        })
+    }
+
     fn wrong_type(&self, topic: &str, found: &str, expected: &str) -> BagError {
         BagError::WrongType {
             path: self.bag.path().to_path_buf(),
@@ -199,7 +252,7 @@ impl Replayer<'_> {
         }
     }
 
-    fn handle(&mut self, m: &BagMessage) -> Result<(), BagError> {
+    fn decode(&mut self, m: BagMessage) -> Option<Result<Sample, BagError>> {
         let info = self
             .seen
             .entry(m.topic().to_string())
@@ -212,31 +265,79 @@ impl Replayer<'_> {
         info.count = Some(index + 1);
         if m.topic() == self.topics.imu {
             if m.type_name() != msgs::Imu::TYPE_NAME {
-                return Err(self.wrong_type(m.topic(), m.type_name(), msgs::Imu::TYPE_NAME));
+                return Some(Err(self.wrong_type(
+                    m.topic(),
+                    m.type_name(),
+                    msgs::Imu::TYPE_NAME,
+                )));
             }
-            let imu = msgs::Imu::from_cdr(&m.data).map_err(|source| BagError::Decode {
-                path: self.bag.path().to_path_buf(),
-                topic: m.topic().to_string(),
-                type_name: m.type_name().to_string(),
-                index,
-                source,
-            })?;
-            self.imu(&ImuSample::from(&imu))
+            self.imu_messages += 1;
+            Some(
+                msgs::Imu::from_cdr(&m.data)
+                    .map(|imu| Sample::Imu(ImuSample::from(&imu)))
+                    .map_err(|source| BagError::Decode {
+                        path: self.bag.path().to_path_buf(),
+                        topic: m.topic().to_string(),
+                        type_name: m.type_name().to_string(),
+                        index,
+                        source,
+                    }),
+            )
         } else if m.topic() == self.topics.ground_truth {
             if !GROUND_TRUTH_TYPES.contains(&m.type_name()) {
                 let expected = GROUND_TRUTH_TYPES.join(" or ");
-                return Err(self.wrong_type(m.topic(), m.type_name(), &expected));
+                return Some(Err(self.wrong_type(m.topic(), m.type_name(), &expected)));
             }
-            self.gt_poses
-                .push(ground_truth_pose(m, index, self.bag.path())?);
-            self.out.as_mut().map_or(Ok(()), |o| o.copy_ground_truth(m))
+            Some(ground_truth_pose(&m, index, self.bag.path()).map(|p| Sample::GroundTruth(p, m)))
         } else {
-            Ok(())
+            None
+        }
+    }
+}
+
+impl Iterator for Samples<'_> {
+    type Item = Result<Sample, BagError>;
+
+    /// Yields nothing more after an error.
+    fn next(&mut self) -> Option<Self::Item> {
+        while !self.failed {
+            let item = match self.messages.next()? {
+                Ok(m) => self.decode(m),
+                Err(e) => Some(Err(e)),
+            };
+            if let Some(item) = item {
+                self.failed = item.is_err();
+                return Some(item);
+            }
+        }
+        None
+    }
+}
+
+/// State of one replay while the bag streams by.
+struct Replayer<'a> {
+    params: &'a Params,
+    pipelines: Vec<(Method, Pipeline, Vec<Estimate>)>,
+    out: Option<OutputBag>,
+    gt_poses: Vec<GtPose>,
+    imu_span: Option<(i64, i64)>,
+    fresh: Vec<Estimate>,
+}
+
+impl Replayer<'_> {
+    fn handle(&mut self, sample: Sample) -> Result<(), BagError> {
+        match sample {
+            Sample::Imu(s) => self.imu(&s),
+            Sample::GroundTruth(pose, m) => {
+                self.gt_poses.push(pose);
+                self.out
+                    .as_mut()
+                    .map_or(Ok(()), |o| o.copy_ground_truth(&m))
+            }
         }
     }
 
     fn imu(&mut self, sample: &ImuSample) -> Result<(), BagError> {
-        self.imu_messages += 1;
         let t = sample.stamp_ns;
         self.imu_span = Some(self.imu_span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
         for (i, (_, pipeline, estimates)) in self.pipelines.iter_mut().enumerate() {
@@ -264,57 +365,43 @@ pub fn replay(
     params: &Params,
     output: Option<&OutputOptions>,
     progress: &mut dyn FnMut(u64),
-) -> Result<ReplayResult, BagError> {
-    bag.check_topic(&topics.imu, &[msgs::Imu::TYPE_NAME])?;
-    // Ground truth is optional, but a ground-truth topic of the wrong type is a mistake.
-    if let Err(e @ BagError::WrongType { .. }) =
-        bag.check_topic(&topics.ground_truth, &GROUND_TRUTH_TYPES)
-    {
-        return Err(e);
-    }
+) -> Result<ReplayResult, ReplayError> {
+    let mut samples = Samples::new(bag, topics)?;
     let mut r = Replayer {
-        bag,
-        topics,
         params,
         pipelines: methods
             .iter()
             .map(|&m| {
-                let source = m.build(&params.pdr, params.pipeline.rate_hz);
-                (m, Pipeline::new(&params.pipeline, source), Vec::new())
+                let source = m.build(params)?;
+                Ok((m, Pipeline::new(&params.pipeline, source), Vec::new()))
             })
-            .collect(),
+            .collect::<Result<_, WeightsError>>()?,
         out: output
             .map(|o| OutputBag::create(o, params, &topics.ground_truth))
             .transpose()?,
-        seen: BTreeMap::new(),
         gt_poses: Vec::new(),
-        imu_messages: 0,
         imu_span: None,
         fresh: Vec::new(),
     };
     let mut stopped = None;
-    for (read, item) in (1u64..).zip(bag.messages()) {
-        if let Err(e) = item.and_then(|m| r.handle(&m)) {
+    while let Some(item) = samples.next() {
+        if let Err(e) = item.and_then(|s| r.handle(s)) {
             stopped = Some(e);
             break;
         }
-        if read % 4096 == 0 {
-            progress(read);
+        if samples.messages_read() % 4096 == 0 {
+            progress(samples.messages_read());
         }
     }
-    if r.imu_messages == 0 && stopped.is_none() {
-        if let Some(out) = r.out {
-            out.writer.abandon();
+    let imu_messages = match samples.finish() {
+        Ok(n) => n,
+        Err(e) => {
+            if let Some(out) = r.out {
+                out.writer.abandon();
+            }
+            return Err(e.into());
         }
-        return Err(BagError::MissingTopic {
-            path: bag.path().to_path_buf(),
-            topic: topics.imu.clone(),
-            available: TopicList(
-                bag.topics()
-                    .map_or_else(|| r.seen.into_values().collect(), <[TopicInfo]>::to_vec),
-            ),
-        });
-    }
+    };
     let counters = r
         .pipelines
         .first()
@@ -323,7 +410,7 @@ pub fn replay(
     let output = r.out.map(OutputBag::finish).transpose()?;
     Ok(ReplayResult {
         bag: bag.name(),
-        imu_messages: r.imu_messages,
+        imu_messages,
         imu_duration: r.imu_span.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
         counters,
         runs: r.pipelines.into_iter().map(|(m, _, e)| (m, e)).collect(),

@@ -8,7 +8,10 @@ use std::str::FromStr;
 
 use nalgebra::Vector2;
 
-use crate::pdr::{Pdr, PdrConfig};
+use crate::nets::source::NetworkSource;
+use crate::nets::weights::WeightsError;
+use crate::params::Params;
+use crate::pdr::Pdr;
 use crate::resample::Window;
 
 pub trait VelocitySource: Send {
@@ -34,23 +37,43 @@ impl VelocitySource for Zero {
 pub enum Method {
     Zero,
     Pdr,
+    /// RoNIN's ResNet18-1D, the paper's strongest baseline.
+    RoninResnet,
+    /// The paper's network: Res2Net bottlenecks and CBAM on a 1-D ResNet50.
+    Res2netCbam,
 }
 
 impl Method {
-    pub const ALL: [Method; 2] = [Method::Zero, Method::Pdr];
+    pub const ALL: [Method; 4] = [
+        Method::Zero,
+        Method::Pdr,
+        Method::RoninResnet,
+        Method::Res2netCbam,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Method::Zero => "zero",
             Method::Pdr => "pdr",
+            Method::RoninResnet => "ronin-resnet",
+            Method::Res2netCbam => "res2net-cbam",
         }
     }
 
-    pub fn build(self, pdr: &PdrConfig, rate_hz: f64) -> Box<dyn VelocitySource> {
-        match self {
+    /// Builds the source; networks load their weights from the parameters' paths.
+    pub fn build(self, params: &Params) -> Result<Box<dyn VelocitySource>, WeightsError> {
+        Ok(match self {
             Method::Zero => Box::new(Zero),
-            Method::Pdr => Box::new(Pdr::new(pdr.clone(), rate_hz)),
-        }
+            Method::Pdr => Box::new(Pdr::new(params.pdr.clone(), params.pipeline.rate_hz)),
+            Method::RoninResnet => Box::new(NetworkSource::load(
+                &params.weights.path(&params.weights.ronin_resnet),
+                self.name(),
+            )?),
+            Method::Res2netCbam => Box::new(NetworkSource::load(
+                &params.weights.path(&params.weights.res2net_cbam),
+                self.name(),
+            )?),
+        })
     }
 }
 
@@ -61,7 +84,7 @@ impl fmt::Display for Method {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("unknown method `{0}` (known: zero, pdr)")]
+#[error("unknown method `{0}` (known: zero, pdr, ronin-resnet, res2net-cbam)")]
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {
@@ -84,7 +107,7 @@ mod tests {
         for m in Method::ALL {
             assert_eq!(m.name().parse::<Method>().unwrap(), m);
         }
-        let err = "ronin".parse::<Method>().unwrap_err();
-        assert!(err.to_string().contains("known: zero, pdr"));
+        let err = "lstm".parse::<Method>().unwrap_err();
+        assert!(err.to_string().contains("known: zero, pdr, ronin-resnet"));
     }
 }

@@ -216,7 +216,7 @@ pub struct Messages {
 
 impl Messages {
     /// Messages yielded so far.
-    pub fn count(&self) -> u64 {
+    pub fn read_count(&self) -> u64 {
         self.read
     }
 

@@ -1,0 +1,190 @@
+//! Training and validation windows from bags: the replay's alignment and resampling, with
+//! ground-truth velocity targets.
+//!
+//! The target of a window is the ground-truth mean horizontal velocity over it, the same quantity
+//! `eval` scores. It is expressed in the window's own game-rotation-vector frame, using the yaw
+//! between the mocap orientation and the game rotation vector at the window centre, so the drift
+//! of the game rotation vector's yaw does not leak into the targets.
+
+use std::path::Path;
+
+use nalgebra::{Rotation2, UnitQuaternion, Vector2};
+
+use crate::align::{AlignedSample, yaw};
+use crate::bag::{Bag, BagError};
+use crate::eval::{GroundTruth, GtPose};
+use crate::pipeline::PipelineConfig;
+use crate::replay::{GROUND_TRUTH_MAX_GAP, Sample, Samples, Topics};
+use crate::resample::Resampler;
+
+/// One bag resampled to the model rate, with ground truth where it exists.
+pub struct Sequence {
+    pub name: String,
+    pub samples: Vec<AlignedSample>,
+    /// Ground-truth horizontal position at each grid sample.
+    gt_position: Vec<Option<Vector2<f64>>>,
+    /// Yaw from the game-rotation-vector frame to the mocap frame at each grid sample.
+    gt_yaw: Vec<Option<f64>>,
+    pub ground_truth: GroundTruth,
+}
+
+/// A window of a sequence: where it starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowRef {
+    pub sequence: usize,
+    pub start: usize,
+}
+
+impl Sequence {
+    /// Reads a bag: IMU aligned and resampled as the pipeline does, ground truth interpolated.
+    pub fn load(path: &Path, topics: &Topics, config: &PipelineConfig) -> Result<Self, BagError> {
+        let bag = Bag::open(path)?;
+        let mut resampler = Resampler::new(config.rate_hz, config.max_gap);
+        let mut samples = Vec::new();
+        let mut poses: Vec<GtPose> = Vec::new();
+        let mut stream = Samples::new(&bag, topics)?;
+        for item in stream.by_ref() {
+            match item? {
+                Sample::Imu(s) => {
+                    let Some(q) = s.orientation.filter(|_| s.is_finite()) else {
+                        continue;
+                    };
+                    let aligned = AlignedSample::new(s.stamp_ns, s.gyro, s.accel, q);
+                    // Out-of-order samples are dropped as in the pipeline; windows spanning a
+                    // restart after a hole are excluded by their duration (`target`).
+                    let _ = resampler.push(aligned, &mut samples);
+                }
+                Sample::GroundTruth(pose, _) => poses.push(pose),
+            }
+        }
+        stream.finish()?;
+        let ground_truth = GroundTruth::new(poses, GROUND_TRUTH_MAX_GAP);
+        let gt_position = samples
+            .iter()
+            .map(|s| ground_truth.position_at(s.stamp_ns))
+            .collect();
+        let gt_yaw = samples
+            .iter()
+            .map(|s| {
+                let q: UnitQuaternion<f64> = ground_truth.orientation_at(s.stamp_ns)?;
+                Some(yaw(&(q * s.orientation.inverse())))
+            })
+            .collect();
+        Ok(Sequence {
+            name: bag.name(),
+            samples,
+            gt_position,
+            gt_yaw,
+            ground_truth,
+        })
+    }
+
+    /// Window starts (every `stride`) whose span is unbroken and has ground truth at both ends
+    /// and a yaw at the centre.
+    pub fn window_starts(&self, window: usize, stride: usize, period_ns: i64) -> Vec<usize> {
+        (0..self.samples.len().saturating_sub(window - 1))
+            .step_by(stride)
+            .filter(|&i| self.target(i, window, period_ns).is_some())
+            .collect()
+    }
+
+    /// Mean velocity over the window starting at `start`, in the window's game frame.
+    pub fn target(&self, start: usize, window: usize, period_ns: i64) -> Option<Vector2<f64>> {
+        let last = start + window - 1;
+        let (a, b) = (self.samples.get(start)?, self.samples.get(last)?);
+        if b.stamp_ns - a.stamp_ns != (window as i64 - 1) * period_ns {
+            return None;
+        }
+        let (pa, pb) = (self.gt_position[start]?, self.gt_position[last]?);
+        let to_game = Rotation2::new(-self.gt_yaw[start + window / 2]?);
+        let dt = (b.stamp_ns - a.stamp_ns) as f64 * 1e-9;
+        Some(to_game * ((pb - pa) / dt))
+    }
+
+    /// Writes the window's input, channel-major (`[6, window]`), rotated by `yaw` about z.
+    pub fn write_input(&self, start: usize, window: usize, yaw: f64, out: &mut Vec<f32>) {
+        let (s, c) = yaw.sin_cos();
+        let span = &self.samples[start..start + window];
+        let rotated: Vec<[f64; 6]> = span
+            .iter()
+            .map(|p| {
+                let [gx, gy, gz, ax, ay, az] = p.channels();
+                [
+                    c * gx - s * gy,
+                    s * gx + c * gy,
+                    gz,
+                    c * ax - s * ay,
+                    s * ax + c * ay,
+                    az,
+                ]
+            })
+            .collect();
+        for ch in 0..6 {
+            out.extend(rotated.iter().map(|r| r[ch] as f32));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// A phone whose game frame is yawed 0.4 rad from the mocap frame, walking along mocap +x.
+    fn sequence() -> Sequence {
+        let offset = 0.4;
+        let samples: Vec<AlignedSample> = (0..400)
+            .map(|i| AlignedSample {
+                stamp_ns: i * 5_000_000,
+                gyro: Vector3::new(1.0, 0.0, 0.0),
+                accel: Vector3::new(0.0, 1.0, 9.8),
+                orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1),
+            })
+            .collect();
+        let poses = (0..150)
+            .map(|i| GtPose {
+                stamp_ns: i * 1_000_000_000 / 60,
+                position: Vector3::new(i as f64 / 60.0 * 1.5, 0.0, 0.0),
+                orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1 + offset),
+            })
+            .collect();
+        let ground_truth = GroundTruth::new(poses, 0.25);
+        Sequence {
+            name: "synthetic".into(),
+            gt_position: samples
+                .iter()
+                .map(|s| ground_truth.position_at(s.stamp_ns))
+                .collect(),
+            gt_yaw: samples.iter().map(|_| Some(offset)).collect(),
+            samples,
+            ground_truth,
+        }
+    }
+
+    #[test]
+    fn targets_are_in_the_game_frame() {
+        let s = sequence();
+        let v = s.target(0, 200, 5_000_000).unwrap();
+        // 1.5 m/s along mocap x is 1.5 m/s at -0.4 rad in the game frame.
+        assert!((v - Rotation2::new(-0.4) * Vector2::new(1.5, 0.0)).norm() < 1e-9);
+        // Ground truth ends at 2.48 s: later windows have no target.
+        let starts = s.window_starts(200, 10, 5_000_000);
+        assert_eq!(starts.first(), Some(&0));
+        assert!(
+            starts
+                .iter()
+                .all(|&i| s.samples[i + 199].stamp_ns <= 2_483_333_333)
+        );
+    }
+
+    #[test]
+    fn inputs_are_channel_major_and_rotated() {
+        let s = sequence();
+        let mut x = Vec::new();
+        s.write_input(0, 200, std::f64::consts::FRAC_PI_2, &mut x);
+        assert_eq!(x.len(), 1200);
+        // Gyro (1, 0, 0) rotated 90 degrees is (0, 1, 0); accel (0, 1) becomes (-1, 0).
+        assert!((x[0]).abs() < 1e-6 && (x[200] - 1.0).abs() < 1e-6);
+        assert!((x[600] + 1.0).abs() < 1e-6 && (x[1000] - 9.8).abs() < 1e-5);
+    }
+}

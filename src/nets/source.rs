@@ -1,0 +1,53 @@
+//! A network as a velocity source: one window in, one velocity out, on the inference device.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use nalgebra::Vector2;
+
+use super::weights::{self, WeightsError, WeightsInfo};
+use super::{VelocityNet, inference_device};
+use crate::resample::Window;
+use crate::velocity::VelocitySource;
+
+pub struct NetworkSource {
+    net: VelocityNet,
+    info: WeightsInfo,
+    device: Device,
+    input: Vec<f32>,
+}
+
+impl NetworkSource {
+    /// Loads `path` (which must hold the `expected` network) and folds it for inference.
+    pub fn load(path: &Path, expected: &str) -> Result<Self, WeightsError> {
+        let device = inference_device();
+        let (net, info) = weights::load(path, expected, &device)?;
+        Ok(NetworkSource {
+            net: net.fold(),
+            info,
+            device,
+            input: Vec::new(),
+        })
+    }
+
+    pub fn info(&self) -> &WeightsInfo {
+        &self.info
+    }
+}
+
+impl VelocitySource for NetworkSource {
+    fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64> {
+        let n = window.samples.len();
+        self.input.clear();
+        for ch in 0..6 {
+            self.input
+                .extend(window.samples.iter().map(|s| s.channels()[ch] as f32));
+        }
+        let x =
+            Tensor::<3>::from_data(TensorData::new(self.input.clone(), [1, 6, n]), &self.device);
+        let v = self.net.forward(x).into_data().try_to_vec::<f32>();
+        // The head is Linear(.., 2) in f32 on a batch of one: anything else is a programming error.
+        let v = v.expect("network output is f32");
+        Vector2::new(v[0] as f64, v[1] as f64)
+    }
+}
