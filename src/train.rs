@@ -522,7 +522,8 @@ fn save_checkpoint(
     optim: &ModuleOptimizer,
     state: &TrainState,
 ) -> Result<(), TrainError> {
-    net.clone()
+    // `valid` syncs BatchNorm running statistics, which a plain clone may hold unsynced.
+    net.valid()
         .save_file(&files.model)
         .map_err(|e| checkpoint_error(&files.model, e))?;
     optim

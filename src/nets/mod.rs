@@ -24,7 +24,9 @@ pub fn training_device() -> Device {
     inference_device().autodiff()
 }
 
-/// Either network, so the pipeline, training and weights handle them alike.
+/// Either network, so the pipeline, training and weights handle them alike. (One lives per
+/// source, so the variants' size difference costs nothing worth a box.)
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum VelocityNet {
     RoninResNet(RoninResNet),

@@ -1,0 +1,106 @@
+//! Training survives interruption: stopping mid-epoch and resuming gives the same loss curve and
+//! the same weights as an uninterrupted run with the same seed.
+
+mod common;
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use inertial_odometry::nets::weights::Architecture;
+use inertial_odometry::nets::{RoninResNetConfig, inference_device};
+use inertial_odometry::pipeline::PipelineConfig;
+use inertial_odometry::train::{TrainConfig, TrainState, train};
+
+fn link(bag: &Path, dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    std::os::unix::fs::symlink(bag, dir.join(bag.file_name().unwrap())).unwrap();
+}
+
+fn config(root: &Path) -> TrainConfig {
+    let tyrex = common::tyrex();
+    link(
+        &tyrex.join("train/Jakob_iPhone5_Dist_Texting"),
+        &root.join("train"),
+    );
+    link(
+        &tyrex.join("val/Jakob_iPhone5_NoDist_Texting"),
+        &root.join("val"),
+    );
+    TrainConfig {
+        architecture: Architecture::RoninResnet(RoninResNetConfig::new()),
+        train_dir: root.join("train"),
+        val_dir: root.join("val"),
+        epochs: 2,
+        epoch_windows: 24,
+        batch_size: 8,
+        learning_rate: 1e-3,
+        lr_factor: 0.1,
+        lr_patience: 10,
+        stride: 10,
+        val_stride: 400,
+        seed: 7,
+        pipeline: PipelineConfig::default(),
+    }
+}
+
+fn run(config: &TrainConfig, out: &Path, resume: bool, stop_after: Option<usize>) -> TrainState {
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut batches = 0;
+    let flag = stop.clone();
+    train(config, out, resume, stop, &mut |_| {}, &mut |_, _| {
+        batches += 1;
+        if Some(batches) == stop_after {
+            flag.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap()
+}
+
+#[test]
+fn stopped_and_resumed_run_equals_an_uninterrupted_one() {
+    let root = tempfile::tempdir().unwrap();
+    let config = config(root.path());
+    let straight = run(&config, &root.path().join("a"), false, None);
+    assert_eq!(straight.history.len(), 2);
+
+    // Stop inside the second epoch (3 batches per epoch), then resume.
+    let b = root.path().join("b");
+    let stopped = run(&config, &b, false, Some(4));
+    assert_eq!((stopped.epoch, stopped.batch), (1, 1));
+    assert_eq!(stopped.history.len(), 1);
+    let resumed = run(&config, &b, true, None);
+    assert_eq!(resumed.history.len(), 2);
+    for (x, y) in straight.history.iter().zip(&resumed.history) {
+        // Identical to the printed precision (and in practice bit for bit).
+        assert_eq!(
+            format!("{:.6} {:.6} {:.3}", x.train_loss, x.val_loss, x.val_ate),
+            format!("{:.6} {:.6} {:.3}", y.train_loss, y.val_loss, y.val_ate)
+        );
+    }
+    // The final weights compute the same velocities.
+    let velocities = |dir: &Path| {
+        let device = inference_device();
+        let record = burn::store::ModuleRecord::load(dir.join("checkpoint.bpk")).unwrap();
+        let net = config.architecture.init(&device).load_record(record);
+        device.seed(3);
+        let x = Tensor::<3>::random([2, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+        net.forward(x).into_data().try_to_vec::<f32>().unwrap()
+    };
+    assert_eq!(velocities(&root.path().join("a")), velocities(&b));
+
+    // Resuming with other settings is refused.
+    let mut other = config.clone();
+    other.learning_rate = 1e-2;
+    let err = train(
+        &other,
+        &b,
+        true,
+        Arc::new(AtomicBool::new(false)),
+        &mut |_| {},
+        &mut |_, _| {},
+    );
+    assert!(err.unwrap_err().to_string().contains("other settings"));
+}
