@@ -99,6 +99,32 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
         }
         out.push('\n');
     }
+    out.push_str(&improvement(rows, &short));
+    out
+}
+
+/// The paper's Table II comparison: how much lower the paper network's mean errors are than
+/// each other method's, in percent (positive = better).
+fn improvement(rows: &[Row], short: &str) -> String {
+    const PAPER: &str = "res2net-cbam";
+    let all = methods(rows);
+    if !all.contains(&PAPER) || all.len() < 2 {
+        return String::new();
+    }
+    let mut out = format!("\n{PAPER} improvement over (mean, %)\n{:<12}", "baseline");
+    for h in ["ATE", "RTE", short, "vel RMSE"] {
+        out.push_str(&format!("  {h:>9}"));
+    }
+    out.push('\n');
+    for method in all.into_iter().filter(|m| *m != PAPER) {
+        out.push_str(&format!("{method:<12}"));
+        for i in 0..4 {
+            let base = mean(&values(rows, method, i, short));
+            let ours = mean(&values(rows, PAPER, i, short));
+            out.push_str(&format!("  {:>8.1}%", (base - ours) / base * 100.0));
+        }
+        out.push('\n');
+    }
     out
 }
 
@@ -198,5 +224,24 @@ mod tests {
         let t = text(&rows, &EvalConfig::default());
         assert!(t.contains("summary over 3 bags"), "{t}");
         assert!(t.contains("3.000 / 2.000"), "{t}");
+        assert!(!t.contains("improvement"), "{t}");
+    }
+
+    #[test]
+    fn paper_network_improvement_is_relative_to_each_baseline() {
+        let rows = [
+            row("a", "pdr", 4.0),
+            row("a", "res2net-cbam", 1.0),
+            row("b", "pdr", 6.0),
+            row("b", "res2net-cbam", 2.0),
+        ];
+        let t = text(&rows, &EvalConfig::default());
+        // Mean ATE 5.0 against 1.5: 70 % lower.
+        assert!(t.contains("res2net-cbam improvement over"), "{t}");
+        assert!(
+            t.lines()
+                .any(|l| l.starts_with("pdr") && l.contains("70.0%")),
+            "{t}"
+        );
     }
 }

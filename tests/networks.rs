@@ -1,0 +1,145 @@
+//! Networks as velocity sources: weights files, their errors, and a replay through a network.
+
+mod common;
+
+use std::path::Path;
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use inertial_odometry::nets::weights::{self, Architecture, WeightsInfo};
+use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, inference_device};
+
+fn save_random(arch: Architecture, path: &Path) {
+    let device = inference_device();
+    device.seed(11);
+    let net = arch.init(&device);
+    let info = WeightsInfo {
+        architecture: arch,
+        training: serde_json::Value::Null,
+        velocity_error: None,
+    };
+    weights::save(&net, &info, path).unwrap();
+}
+
+fn params_file(dir: &Path, ronin: &Path, paper: &Path) -> std::path::PathBuf {
+    let p = dir.join("params.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "inertial_odometry:\n  ros__parameters:\n    weights:\n      ronin_resnet: {}\n      res2net_cbam: {}\n",
+            ronin.display(),
+            paper.display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn half_precision_weights_load_back_close_to_the_original() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ronin-resnet.bpk");
+    let arch = Architecture::RoninResnet(RoninResNetConfig::new());
+    let device = inference_device();
+    device.seed(11);
+    let net = arch.init(&device);
+    let info = WeightsInfo {
+        architecture: arch,
+        training: serde_json::json!({"note": "random"}),
+        velocity_error: None,
+    };
+    weights::save(&net, &info, &path).unwrap();
+    // f16 storage: about half the f32 size (4.6 M parameters).
+    let size = std::fs::metadata(&path).unwrap().len();
+    assert!((9_000_000..10_000_000).contains(&size), "{size} bytes");
+    let (loaded, _) = weights::load(&path, "ronin-resnet", &device).unwrap();
+    let x = Tensor::<3>::random([2, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+    let a = net.forward(x.clone()).into_data();
+    let b = loaded.forward(x).into_data();
+    a.assert_approx_eq::<f32>(&b, burn::tensor::Tolerance::rel_abs(2e-2, 2e-3));
+}
+
+#[test]
+fn missing_or_mismatched_weights_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let ronin = dir.path().join("ronin.bpk");
+    save_random(Architecture::RoninResnet(RoninResNetConfig::new()), &ronin);
+    let bag = common::val_bags()[0].to_str().unwrap().to_string();
+
+    let missing = dir.path().join("nothing.bpk");
+    let params = params_file(dir.path(), &missing, &ronin);
+    let p = params.to_str().unwrap();
+    let o = common::run(&["replay", &bag, "--method", "ronin-resnet", "--params", p]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err.contains("nothing.bpk: weights file not found"), "{err}");
+
+    // RoNIN weights where the paper network's should be.
+    let o = common::run(&["replay", &bag, "--method", "res2net-cbam", "--params", p]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("the weights are for ronin-resnet, not res2net-cbam"),
+        "{err}"
+    );
+
+    // A description that claims another layout than the tensors hold.
+    let forged = dir.path().join("forged.bpk");
+    std::fs::copy(&ronin, &forged).unwrap();
+    let info = WeightsInfo {
+        architecture: Architecture::RoninResnet(RoninResNetConfig::new().with_fc_dim(256)),
+        training: serde_json::Value::Null,
+        velocity_error: None,
+    };
+    std::fs::write(
+        weights::info_path(&forged),
+        serde_json::to_string(&info).unwrap(),
+    )
+    .unwrap();
+    let params = params_file(dir.path(), &forged, &ronin);
+    let o = common::run(&[
+        "replay",
+        &bag,
+        "--method",
+        "ronin-resnet",
+        "--params",
+        params.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("does not match its architecture"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_network_drives_the_same_replay_pipeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = dir.path().join("paper.bpk");
+    // Small paper-net layout so the test stays quick; the pipeline does not care.
+    save_random(
+        Architecture::Res2netCbam(Res2NetCbamConfig::new().with_layers([1, 1, 1, 1])),
+        &paper,
+    );
+    let params = params_file(dir.path(), &paper, &paper);
+    let out_bag = dir.path().join("out");
+    let bag = common::val_bags()[2].to_str().unwrap().to_string();
+    let o = common::run_ok(&[
+        "replay",
+        &bag,
+        "--method",
+        "res2net-cbam",
+        "--params",
+        params.to_str().unwrap(),
+        "--out",
+        out_bag.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("res2net-cbam"), "{text}");
+    let written = inertial_odometry::bag::Bag::open(&out_bag).unwrap();
+    let odom = written
+        .topics()
+        .unwrap()
+        .iter()
+        .find(|t| t.name == "/odom")
+        .unwrap()
+        .count;
+    assert!(odom.unwrap() > 2300);
+}
