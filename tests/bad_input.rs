@@ -49,15 +49,8 @@ fn truncated_mcap_replays_what_it_can_then_fails_saying_where() {
     assert!(err.contains("unreadable MCAP after"), "{err}");
     // The part before the damage is scored and written to a valid bag.
     assert!(String::from_utf8_lossy(&o.stdout).contains("summary over 1 bags"));
+    let odom = common::topic_count(&out_bag, "/odom").unwrap();
     let written = Bag::open(&out_bag).unwrap();
-    let odom = written
-        .topics()
-        .unwrap()
-        .iter()
-        .find(|t| t.name == "/odom")
-        .unwrap()
-        .count
-        .unwrap();
     // 60 % of the bytes holds about 60 % of two minutes: well over 1000 outputs at 20 Hz.
     assert!((1000..2370).contains(&odom), "{odom}");
     assert_eq!(written.messages().filter(|m| m.is_err()).count(), 0);

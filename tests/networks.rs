@@ -133,13 +133,5 @@ fn a_network_drives_the_same_replay_pipeline() {
     ]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("res2net-cbam"), "{text}");
-    let written = inertial_odometry::bag::Bag::open(&out_bag).unwrap();
-    let odom = written
-        .topics()
-        .unwrap()
-        .iter()
-        .find(|t| t.name == "/odom")
-        .unwrap()
-        .count;
-    assert!(odom.unwrap() > 2300);
+    assert!(common::topic_count(&out_bag, "/odom").unwrap() > 2300);
 }

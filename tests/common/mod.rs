@@ -45,6 +45,12 @@ pub fn run_ok(args: &[&str]) -> Output {
     out
 }
 
+/// Messages a bag declares on `topic`.
+pub fn topic_count(bag: &Path, topic: &str) -> Option<u64> {
+    let bag = inertial_odometry::bag::Bag::open(bag).expect("open bag");
+    bag.topics()?.iter().find(|t| t.name == topic)?.count
+}
+
 pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("read JSON")).expect("parse JSON")
 }
