@@ -19,5 +19,6 @@ pub mod pipeline;
 pub mod replay;
 pub mod report;
 pub mod resample;
+pub mod ros_args;
 pub mod train;
 pub mod velocity;

@@ -86,33 +86,40 @@ impl Params {
     /// Reads the parameters for `node` from a ROS 2 parameter file. A `/**` section applies to
     /// every node; the node's own section (`node` or `/node`) overrides it key by key.
     pub fn load(path: &Path, node: &str) -> Result<Params, ParamsError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let yaml_error = |source| ParamsError::Yaml {
-            path: path.to_path_buf(),
-            source,
-        };
-        let doc: serde_yaml::Value = serde_yaml::from_str(&text).map_err(yaml_error)?;
-        let slash = format!("/{node}");
-        let mut merged = serde_yaml::Value::Null;
-        let mut found = false;
-        for key in ["/**", node, slash.as_str()] {
-            if let Some(p) = doc.get(key).and_then(|s| s.get("ros__parameters")) {
-                merge(&mut merged, p.clone());
-                found = true;
+        Params::resolve(&[path.to_path_buf()], &[], node)
+    }
+
+    /// Parameters from files (later ones win) and `name:=value` overrides (dotted names reach
+    /// into sections: `pipeline.stride`), as a ROS 2 node takes them. Defaults fill the rest.
+    pub fn resolve(
+        files: &[PathBuf],
+        overrides: &[(String, serde_yaml::Value)],
+        node: &str,
+    ) -> Result<Params, ParamsError> {
+        let mut merged = serde_yaml::Value::Mapping(Default::default());
+        for path in files {
+            merge(&mut merged, section(path, node)?);
+        }
+        for (name, value) in overrides {
+            let mut over = value.clone();
+            for key in name.rsplit('.') {
+                let mut m = serde_yaml::Mapping::new();
+                m.insert(key.into(), over);
+                over = serde_yaml::Value::Mapping(m);
             }
+            merge(&mut merged, over);
         }
-        if !found {
-            return Err(ParamsError::NoSection {
-                path: path.to_path_buf(),
-                node: node.to_string(),
-            });
-        }
-        let params: Params = serde_yaml::from_value(merged).map_err(yaml_error)?;
+        let origin = files
+            .last()
+            .cloned()
+            .unwrap_or_else(|| PathBuf::from("--ros-args"));
+        let params: Params =
+            serde_yaml::from_value(merged).map_err(|source| ParamsError::Yaml {
+                path: origin.clone(),
+                source,
+            })?;
         params.validate().map_err(|message| ParamsError::Invalid {
-            path: path.to_path_buf(),
+            path: origin,
             message,
         })?;
         Ok(params)
@@ -142,6 +149,35 @@ impl Params {
         }
         self.method().map(|_| ())
     }
+}
+
+/// The `ros__parameters` of `node` in one file: `/**` first, then the node's own section.
+fn section(path: &Path, node: &str) -> Result<serde_yaml::Value, ParamsError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let doc: serde_yaml::Value =
+        serde_yaml::from_str(&text).map_err(|source| ParamsError::Yaml {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    let slash = format!("/{node}");
+    let mut merged = serde_yaml::Value::Mapping(Default::default());
+    let mut found = false;
+    for key in ["/**", node, slash.as_str()] {
+        if let Some(p) = doc.get(key).and_then(|s| s.get("ros__parameters")) {
+            merge(&mut merged, p.clone());
+            found = true;
+        }
+    }
+    if !found {
+        return Err(ParamsError::NoSection {
+            path: path.to_path_buf(),
+            node: node.to_string(),
+        });
+    }
+    Ok(merged)
 }
 
 /// Deep merge of YAML maps: `over` wins key by key.
@@ -203,6 +239,13 @@ mod tests {
         let f = write("inertial_odometry:\n  ros__parameters:\n    method: magic\n");
         let e = Params::load(f.path(), DEFAULT_NODE_NAME).unwrap_err();
         assert!(e.to_string().contains("unknown method `magic`"), "{e}");
+        let f = write("inertial_odometry:\n  ros__parameters:\n    pipeline: {stride: 5}\n");
+        let over = [("pipeline.window".to_string(), serde_yaml::Value::from(100))];
+        let p = Params::resolve(&[f.path().to_path_buf()], &over, DEFAULT_NODE_NAME).unwrap();
+        assert_eq!((p.pipeline.stride, p.pipeline.window), (5, 100));
+        let over = [("pipeline.strid".to_string(), serde_yaml::Value::from(1))];
+        let e = Params::resolve(&[], &over, DEFAULT_NODE_NAME).unwrap_err();
+        assert!(e.to_string().contains("unknown field `strid`"), "{e}");
         let f = write("other:\n  ros__parameters: {}\n");
         assert!(matches!(
             Params::load(f.path(), DEFAULT_NODE_NAME),

@@ -135,3 +135,40 @@ fn a_network_drives_the_same_replay_pipeline() {
     assert!(text.contains("res2net-cbam"), "{text}");
     assert!(common::topic_count(&out_bag, "/odom").unwrap() > 2300);
 }
+
+/// The weights shipped in params/ load into their architectures and produce finite velocities,
+/// with the validation error that sets the odometry covariance.
+#[test]
+fn shipped_weights_load_and_run() {
+    use inertial_odometry::align::AlignedSample;
+    use inertial_odometry::nets::source::NetworkSource;
+    use inertial_odometry::params::WeightsPaths;
+    use inertial_odometry::resample::Window;
+    use inertial_odometry::velocity::VelocitySource;
+    use nalgebra::{UnitQuaternion, Vector3};
+    let paths = WeightsPaths::default();
+    let samples: Vec<AlignedSample> = (0..200)
+        .map(|i| AlignedSample {
+            stamp_ns: i * 5_000_000,
+            gyro: Vector3::new(0.0, 0.0, 0.1),
+            accel: Vector3::new(0.3, 0.0, 9.81),
+            orientation: UnitQuaternion::identity(),
+        })
+        .collect();
+    for (path, name) in [
+        (&paths.ronin_resnet, "ronin-resnet"),
+        (&paths.res2net_cbam, "res2net-cbam"),
+    ] {
+        let mut source = NetworkSource::load(&paths.path(path), name).unwrap();
+        let error = source
+            .info()
+            .velocity_error
+            .expect("measured velocity error");
+        assert!(error.rmse > 0.0 && error.std_x > 0.0 && error.std_y > 0.0);
+        let v = source.velocity(&Window { samples: &samples });
+        assert!(
+            v.x.is_finite() && v.y.is_finite() && v.norm() < 10.0,
+            "{name}: {v}"
+        );
+    }
+}
