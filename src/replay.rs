@@ -76,7 +76,7 @@ pub struct ReplayResult {
     /// IMU stream time covered, s.
     pub imu_duration: f64,
     pub counters: Counters,
-    /// Estimates per method, in the order asked.
+    /// Estimates per method, in the order asked (empty when the bag declares no ground truth).
     pub runs: Vec<(Method, Vec<Estimate>)>,
     pub ground_truth: Option<GroundTruth>,
     /// The output bag, finalised.
@@ -322,6 +322,8 @@ struct Replayer<'a> {
     gt_poses: Vec<GtPose>,
     imu_span: Option<(i64, i64)>,
     fresh: Vec<Estimate>,
+    /// Estimates are kept only when ground truth will score them, so memory stays flat.
+    keep_estimates: bool,
 }
 
 impl Replayer<'_> {
@@ -350,7 +352,9 @@ impl Replayer<'_> {
                     out.write(e, self.params)?;
                 }
             }
-            estimates.extend_from_slice(&self.fresh);
+            if self.keep_estimates {
+                estimates.extend_from_slice(&self.fresh);
+            }
         }
         Ok(())
     }
@@ -382,6 +386,9 @@ pub fn replay(
         gt_poses: Vec::new(),
         imu_span: None,
         fresh: Vec::new(),
+        keep_estimates: bag
+            .topics()
+            .is_none_or(|t| t.iter().any(|t| t.name == topics.ground_truth)),
     };
     let mut stopped = None;
     while let Some(item) = samples.next() {

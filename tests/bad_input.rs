@@ -154,3 +154,22 @@ fn unknown_method_and_bad_parameters_are_clear_errors() {
     let o = common::run(&["replay", &bag, "--params", params.to_str().unwrap()]);
     assert_clean_failure(&o, "pipeline.stride");
 }
+
+/// rosbags writes `custom_data: null` into metadata.yaml when a bag has none.
+#[test]
+fn metadata_without_custom_data_opens() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = &common::val_bags()[0];
+    let name = src.file_name().unwrap().to_str().unwrap();
+    let bag = dir.path().join(name);
+    std::fs::create_dir(&bag).unwrap();
+    let mcap = format!("{name}.mcap");
+    std::os::unix::fs::symlink(src.join(&mcap), bag.join(&mcap)).unwrap();
+    let meta = std::fs::read_to_string(src.join("metadata.yaml")).unwrap();
+    let start = meta.find("  custom_data:").unwrap();
+    let end = start + meta[start..].find("  duration:").unwrap();
+    let meta = format!("{}  custom_data: null\n{}", &meta[..start], &meta[end..]);
+    std::fs::write(bag.join("metadata.yaml"), meta).unwrap();
+    let opened = Bag::open(&bag).unwrap();
+    assert_eq!(opened.topics().unwrap().len(), 2);
+}

@@ -20,7 +20,8 @@ pub struct BagInfo {
     pub compression_mode: String,
     pub relative_file_paths: Vec<String>,
     pub files: Vec<FileInfo>,
-    pub custom_data: std::collections::BTreeMap<String, String>,
+    /// rosbags writes `null` when there is none.
+    pub custom_data: Option<std::collections::BTreeMap<String, String>>,
     pub ros_distro: String,
 }
 

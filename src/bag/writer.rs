@@ -198,6 +198,7 @@ impl BagWriter {
                 message_count: total,
             }],
             ros_distro: "inertial_odometry".into(),
+            custom_data: Some(Default::default()),
             ..Default::default()
         };
         serde_yaml::to_string(&MetadataFile {
