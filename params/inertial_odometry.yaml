@@ -9,6 +9,7 @@ inertial_odometry:
       window: 200         # samples per window (1 s)
       stride: 10          # samples between outputs: 20 Hz odometry
       max_gap: 0.25       # s; a longer hole in IMU stamps restarts the window, position holds
+      batch: 1            # windows per network call (replay/eval use --batch, default 64)
     pdr:
       step_length: 0.67   # m per step (the paper's baseline)
       peak_threshold: 0.5 # m/s^2 above gravity, after the low-pass

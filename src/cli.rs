@@ -99,6 +99,9 @@ pub struct Common {
     /// Write aligned TUM trajectories (`BAG.METHOD.tum`, `BAG.gt.tum`) into this directory.
     #[arg(long)]
     pub tum: Option<PathBuf>,
+    /// Windows per network call (overrides `pipeline.batch`, which the live node keeps at 1).
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
 }
 
 #[derive(Debug, Args)]
@@ -158,10 +161,15 @@ pub enum CliError {
 }
 
 fn params(common: &Common) -> Result<Params, CliError> {
-    match &common.params {
-        Some(p) => Ok(Params::load(p, DEFAULT_NODE_NAME)?),
-        None => Ok(Params::default()),
+    let mut params = match &common.params {
+        Some(p) => Params::load(p, DEFAULT_NODE_NAME)?,
+        None => Params::default(),
+    };
+    if common.batch == 0 {
+        return Err(CliError::Usage("--batch must be at least 1".into()));
     }
+    params.pipeline.batch = common.batch;
+    Ok(params)
 }
 
 fn eval_config(common: &Common) -> Result<EvalConfig, CliError> {

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::align::AlignedSample;
 use crate::imu::ImuSample;
 use crate::integrate::Integrator;
-use crate::resample::{Continuity, Resampler, Windower};
+use crate::resample::{Continuity, Resampler, Window, Windower};
 use crate::velocity::VelocitySource;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -21,6 +21,9 @@ pub struct PipelineConfig {
     pub stride: usize,
     /// A hole in the IMU stamps longer than this ends the window; the stream restarts after it, s.
     pub max_gap: f64,
+    /// Windows handed to the velocity source at once. 1 for a live node (no added latency);
+    /// replay batches for speed (outputs then come in bursts, same values to float rounding).
+    pub batch: usize,
 }
 
 impl Default for PipelineConfig {
@@ -30,6 +33,7 @@ impl Default for PipelineConfig {
             window: 200,
             stride: 10,
             max_gap: 0.25,
+            batch: 1,
         }
     }
 }
@@ -101,6 +105,11 @@ pub struct Pipeline {
     integrator: Integrator,
     counters: Counters,
     grid: Vec<AlignedSample>,
+    window: usize,
+    batch: usize,
+    /// Samples of the windows waiting for the source, `window` each.
+    pending: Vec<AlignedSample>,
+    velocities: Vec<Vector2<f64>>,
 }
 
 impl Pipeline {
@@ -112,6 +121,10 @@ impl Pipeline {
             integrator: Integrator::default(),
             counters: Counters::default(),
             grid: Vec::new(),
+            window: config.window,
+            batch: config.batch.max(1),
+            pending: Vec::new(),
+            velocities: Vec::new(),
         }
     }
 
@@ -124,11 +137,37 @@ impl Pipeline {
         self.grid.clear();
         let outcome = self.accept(sample);
         self.counters.count(outcome);
-        for s in self.grid.drain(..) {
-            let Some(window) = self.windower.push(s) else {
-                continue;
-            };
-            let velocity = self.source.velocity(&window);
+        if let Outcome::AcceptedAfterGap(_) = outcome {
+            // Windows from before the hole are finished first, then the stream restarts.
+            self.finish(out);
+            self.windower.reset();
+            self.source.reset();
+            self.integrator.hold();
+        }
+        for s in std::mem::take(&mut self.grid) {
+            if let Some(window) = self.windower.push(s) {
+                self.pending.extend_from_slice(window.samples);
+            }
+            if self.pending.len() >= self.batch * self.window {
+                self.finish(out);
+            }
+        }
+        outcome
+    }
+
+    /// Runs the source on the windows still waiting (end of stream, or before a restart).
+    pub fn finish(&mut self, out: &mut Vec<Estimate>) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let windows: Vec<Window<'_>> = self
+            .pending
+            .chunks(self.window)
+            .map(|samples| Window { samples })
+            .collect();
+        self.velocities.clear();
+        self.source.velocities(&windows, &mut self.velocities);
+        for (window, &velocity) in windows.iter().zip(&self.velocities) {
             let stamp_ns = window.centre_ns();
             let position = self.integrator.step(stamp_ns, velocity);
             out.push(Estimate {
@@ -141,7 +180,7 @@ impl Pipeline {
                 distance: self.integrator.distance(),
             });
         }
-        outcome
+        self.pending.clear();
     }
 
     fn accept(&mut self, sample: &ImuSample) -> Outcome {
@@ -155,12 +194,7 @@ impl Pipeline {
         match self.resampler.push(aligned, &mut self.grid) {
             Err(_) => Outcome::DroppedOutOfOrder,
             Ok(Continuity::Continuous) => Outcome::Accepted,
-            Ok(Continuity::Gap { seconds }) => {
-                self.windower.reset();
-                self.source.reset();
-                self.integrator.hold();
-                Outcome::AcceptedAfterGap(seconds)
-            }
+            Ok(Continuity::Gap { seconds }) => Outcome::AcceptedAfterGap(seconds),
         }
     }
 }
@@ -168,7 +202,6 @@ impl Pipeline {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::resample::Window;
     use nalgebra::Vector3;
 
     struct Constant(Vector2<f64>);
@@ -214,6 +247,33 @@ mod tests {
             (out[20].position.x - 1.0).abs() < 1e-12,
             "20 x 50 ms at 1 m/s"
         );
+    }
+
+    /// Batching changes when outputs appear, not what they are.
+    #[test]
+    fn batched_windows_give_the_same_outputs() {
+        let run = |batch: usize| {
+            let config = PipelineConfig {
+                batch,
+                ..PipelineConfig::default()
+            };
+            let mut p = Pipeline::new(&config, Box::new(Constant(Vector2::new(0.5, 1.0))));
+            let mut out = Vec::new();
+            for i in 0..1000 {
+                p.push(&sample(i * 5_000_000), &mut out);
+            }
+            let before_finish = out.len();
+            p.finish(&mut out);
+            (before_finish, out)
+        };
+        let (_, single) = run(1);
+        let (early, batched) = run(16);
+        assert_eq!(single, batched);
+        assert!(
+            early < batched.len(),
+            "the last partial batch waits for finish"
+        );
+        assert_eq!(single.len(), 81);
     }
 
     #[test]

@@ -342,9 +342,25 @@ impl Replayer<'_> {
     fn imu(&mut self, sample: &ImuSample) -> Result<(), BagError> {
         let t = sample.stamp_ns;
         self.imu_span = Some(self.imu_span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+        self.each_pipeline(|p, out| {
+            p.push(sample, out);
+        })
+    }
+
+    /// End of the stream: the windows still batched in each pipeline.
+    fn finish(&mut self) -> Result<(), BagError> {
+        self.each_pipeline(Pipeline::finish)
+    }
+
+    /// Runs `step` on every pipeline and routes what it produced: the first method's estimates
+    /// to the output bag, and all of them to the evaluation when they will be scored.
+    fn each_pipeline(
+        &mut self,
+        mut step: impl FnMut(&mut Pipeline, &mut Vec<Estimate>),
+    ) -> Result<(), BagError> {
         for (i, (_, pipeline, estimates)) in self.pipelines.iter_mut().enumerate() {
             self.fresh.clear();
-            pipeline.push(sample, &mut self.fresh);
+            step(pipeline, &mut self.fresh);
             if i == 0
                 && let Some(out) = &mut self.out
             {
@@ -399,6 +415,10 @@ pub fn replay(
         if samples.messages_read() % 4096 == 0 {
             progress(samples.messages_read());
         }
+    }
+    // Even after damage: the windows read before it are still replayed.
+    if let Err(e) = r.finish() {
+        stopped.get_or_insert(e);
     }
     let imu_messages = match samples.finish() {
         Ok(n) => n,

@@ -18,6 +18,14 @@ pub trait VelocitySource: Send {
     /// Mean horizontal world-frame velocity (m/s) over the window. Windows arrive in time order.
     fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64>;
 
+    /// Velocities of consecutive windows, appended to `out` in order. Networks override this to
+    /// run one batch; the default takes the windows one by one.
+    fn velocities(&mut self, windows: &[Window<'_>], out: &mut Vec<Vector2<f64>>) {
+        for w in windows {
+            out.push(self.velocity(w));
+        }
+    }
+
     /// The stream restarted after a hole: forget anything carried between windows.
     fn reset(&mut self) {}
 }

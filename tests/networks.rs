@@ -119,21 +119,37 @@ fn a_network_drives_the_same_replay_pipeline() {
         &paper,
     );
     let params = params_file(dir.path(), &paper, &paper);
-    let out_bag = dir.path().join("out");
     let bag = common::val_bags()[2].to_str().unwrap().to_string();
-    let o = common::run_ok(&[
-        "replay",
-        &bag,
-        "--method",
-        "res2net-cbam",
-        "--params",
-        params.to_str().unwrap(),
-        "--out",
-        out_bag.to_str().unwrap(),
-    ]);
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains("res2net-cbam"), "{text}");
-    assert!(common::topic_count(&out_bag, "/odom").unwrap() > 2300);
+    let replay = |batch: &str| {
+        let out_bag = dir.path().join(format!("out{batch}"));
+        let json = dir.path().join(format!("r{batch}.json"));
+        common::run_ok(&[
+            "replay",
+            &bag,
+            "--method",
+            "res2net-cbam",
+            "--params",
+            params.to_str().unwrap(),
+            "--out",
+            out_bag.to_str().unwrap(),
+            "--batch",
+            batch,
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        assert!(common::topic_count(&out_bag, "/odom").unwrap() > 2300);
+        common::read_json(&json)["bags"][0].clone()
+    };
+    // One window per call (as the node runs) and batches of 64 agree to float rounding.
+    let (single, batched) = (replay("1"), replay("64"));
+    assert_eq!(single["frames"], batched["frames"]);
+    for key in ["ate", "rte", "vel_rmse"] {
+        let (a, b) = (
+            single[key].as_f64().unwrap(),
+            batched[key].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() <= 1e-4 * a.abs(), "{key}: {a} vs {b}");
+    }
 }
 
 /// The weights shipped in params/ load into their architectures and produce finite velocities,

@@ -37,17 +37,29 @@ impl NetworkSource {
 
 impl VelocitySource for NetworkSource {
     fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64> {
-        let n = window.samples.len();
+        let mut out = Vec::with_capacity(1);
+        self.velocities(std::slice::from_ref(window), &mut out);
+        out[0]
+    }
+
+    fn velocities(&mut self, windows: &[Window<'_>], out: &mut Vec<Vector2<f64>>) {
+        let Some(n) = windows.first().map(|w| w.samples.len()) else {
+            return;
+        };
         self.input.clear();
-        for ch in 0..6 {
-            self.input
-                .extend(window.samples.iter().map(|s| s.channels()[ch] as f32));
+        for w in windows {
+            for ch in 0..6 {
+                self.input
+                    .extend(w.samples.iter().map(|s| s.channels()[ch] as f32));
+            }
         }
-        let x =
-            Tensor::<3>::from_data(TensorData::new(self.input.clone(), [1, 6, n]), &self.device);
+        let x = Tensor::<3>::from_data(
+            TensorData::new(self.input.clone(), [windows.len(), 6, n]),
+            &self.device,
+        );
         let v = self.net.forward(x).into_data().try_to_vec::<f32>();
-        // The head is Linear(.., 2) in f32 on a batch of one: anything else is a programming error.
+        // The head is Linear(.., 2) in f32: anything else is a programming error.
         let v = v.expect("network output is f32");
-        Vector2::new(v[0] as f64, v[1] as f64)
+        out.extend(v.chunks(2).map(|p| Vector2::new(p[0] as f64, p[1] as f64)));
     }
 }
