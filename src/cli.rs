@@ -14,6 +14,7 @@ use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
 use crate::report::{self, Row};
+use crate::ros_args::{RosArgs, RosArgsError};
 use crate::train::{TrainConfig, TrainError, train};
 use crate::velocity::{Method, UnknownMethod};
 
@@ -144,6 +145,8 @@ pub enum CliError {
     Train(#[from] TrainError),
     #[error(transparent)]
     Method(#[from] UnknownMethod),
+    #[error(transparent)]
+    RosArgs(#[from] RosArgsError),
     #[error("{bag}: {source}")]
     Eval { bag: String, source: EvalError },
     #[error("{path}: {source}")]
@@ -160,11 +163,16 @@ pub enum CliError {
     Incomplete(usize),
 }
 
-fn params(common: &Common) -> Result<Params, CliError> {
-    let mut params = match &common.params {
-        Some(p) => Params::load(p, DEFAULT_NODE_NAME)?,
-        None => Params::default(),
-    };
+/// `--params`, then `--ros-args --params-file`s, then `-p` overrides, as the node takes them.
+fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
+    let files: Vec<PathBuf> = common
+        .params
+        .iter()
+        .chain(&ros.params_files)
+        .cloned()
+        .collect();
+    let node = ros.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME);
+    let mut params = Params::resolve(&files, &ros.params, node)?;
     if common.batch == 0 {
         return Err(CliError::Usage("--batch must be at least 1".into()));
     }
@@ -281,8 +289,8 @@ fn emit(rows: &[Row], config: &EvalConfig, common: &Common) -> Result<(), CliErr
     Ok(())
 }
 
-pub fn run_replay(args: &ReplayArgs) -> Result<(), CliError> {
-    let params = params(&args.common)?;
+pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
+    let params = params(&args.common, ros)?;
     let method: Method = match &args.method {
         Some(m) => m.parse()?,
         None => params.method().map_err(CliError::Usage)?,
@@ -346,8 +354,8 @@ pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
     Ok(out)
 }
 
-pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
-    let params = params(&args.common)?;
+pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
+    let params = params(&args.common, ros)?;
     let methods = parse_methods(&args.method)?;
     let config = eval_config(&args.common)?;
     let bags = find_bags(&args.dir)?;
@@ -409,10 +417,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-pub fn run(cli: &Cli) -> Result<(), CliError> {
+/// Runs a command. `ros` holds the `--ros-args` section, split off before clap parses the rest.
+pub fn run(cli: &Cli, ros: &RosArgs) -> Result<(), CliError> {
     match &cli.command {
-        Command::Replay(a) => run_replay(a),
-        Command::Eval(a) => run_eval(a),
+        Command::Replay(a) => run_replay(a, ros),
+        Command::Eval(a) => run_eval(a, ros),
         Command::Train(a) => run_train(a),
     }
 }

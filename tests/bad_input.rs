@@ -153,6 +153,10 @@ fn unknown_method_and_bad_parameters_are_clear_errors() {
     .unwrap();
     let o = common::run(&["replay", &bag, "--params", params.to_str().unwrap()]);
     assert_clean_failure(&o, "pipeline.stride");
+    let o = common::run(&["replay", &bag, "--ros-args", "-p", "pipeline.strid:=3"]);
+    assert_clean_failure(&o, "unknown field `strid`");
+    let o = common::run(&["replay", &bag, "--ros-args", "--frobnicate"]);
+    assert_clean_failure(&o, "unknown ROS argument `--frobnicate`");
 }
 
 /// rosbags writes `custom_data: null` into metadata.yaml when a bag has none.

@@ -239,3 +239,30 @@ fn ground_truth_may_be_odometry() {
         score(&source, &Topics::default())
     );
 }
+
+/// `--ros-args` parameters reach replay as they reach the node.
+#[test]
+fn ros_args_parameters_apply_to_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = common::val_bags()[1].to_str().unwrap().to_string();
+    let count = |stride: &str| {
+        let out = dir.path().join(format!("s{stride}"));
+        common::run_ok(&[
+            "replay",
+            &bag,
+            "--out",
+            out.to_str().unwrap(),
+            "--ros-args",
+            "-p",
+            &format!("pipeline.stride:={stride}"),
+            "-p",
+            "method:=zero",
+        ]);
+        common::topic_count(&out, "/odom").unwrap()
+    };
+    let (ten, twenty) = (count("10"), count("20"));
+    assert!(
+        (twenty as i64 - (ten as i64 + 1) / 2).abs() <= 1,
+        "{ten} vs {twenty}"
+    );
+}
