@@ -14,7 +14,7 @@ use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
 use crate::report::{self, Row};
-use crate::ros_args::{RosArgs, RosArgsError};
+use crate::ros_args::RosArgs;
 use crate::train::{TrainConfig, TrainError, train};
 use crate::velocity::{Method, UnknownMethod};
 
@@ -145,8 +145,6 @@ pub enum CliError {
     Train(#[from] TrainError),
     #[error(transparent)]
     Method(#[from] UnknownMethod),
-    #[error(transparent)]
-    RosArgs(#[from] RosArgsError),
     #[error("{bag}: {source}")]
     Eval { bag: String, source: EvalError },
     #[error("{path}: {source}")]
