@@ -32,14 +32,19 @@ fn short_key(config: &EvalConfig) -> String {
     format!("rte_{}s", config.rte_short_horizon)
 }
 
-/// Metric columns, in table order: (JSON key, header, value).
-fn columns(m: &Metrics, short: &str) -> [(String, String, f64); 4] {
+/// Metric columns in table order: (JSON key, header).
+fn columns(short: &str) -> [(String, String); 4] {
     [
-        ("ate".into(), "ATE m".into(), m.ate),
-        ("rte".into(), "RTE m".into(), m.rte),
-        (short.to_string(), format!("{short} m"), m.rte_short),
-        ("vel_rmse".into(), "vel RMSE m/s".into(), m.vel_rmse),
+        ("ate".into(), "ATE m".into()),
+        ("rte".into(), "RTE m".into()),
+        (short.to_string(), format!("{short} m")),
+        ("vel_rmse".into(), "vel RMSE m/s".into()),
     ]
+}
+
+/// A row's values in column order.
+fn metric_values(m: &Metrics) -> [f64; 4] {
+    [m.ate, m.rte, m.rte_short, m.vel_rmse]
 }
 
 /// Methods in first-seen order.
@@ -57,24 +62,20 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
     let short = short_key(config);
     let width = rows.iter().map(|r| r.bag.len()).max().unwrap_or(3).max(3);
     let mut out = format!("{:<width$}  {:<12}", "bag", "method");
-    let header = |m: &Metrics| columns(m, &short).map(|(_, h, _)| h);
-    let dummy = rows.first().map(|r| r.metrics);
-    if let Some(m) = dummy {
-        for h in header(&m) {
-            out.push_str(&format!("  {h:>13}"));
-        }
+    for (_, h) in columns(&short) {
+        out.push_str(&format!("  {h:>13}"));
     }
     out.push('\n');
     for r in rows {
         out.push_str(&format!("{:<width$}  {:<12}", r.bag, r.method));
-        for (_, _, v) in columns(&r.metrics, &short) {
+        for v in metric_values(&r.metrics) {
             out.push_str(&format!("  {v:>13.3}"));
         }
         out.push('\n');
     }
-    let Some(m) = dummy else {
+    if rows.is_empty() {
         return out;
-    };
+    }
     let bags = rows
         .iter()
         .map(|r| r.bag.as_str())
@@ -84,14 +85,14 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
         "\nsummary over {bags} bags (RTE horizon {} s; mean / median)\n{:<12}",
         config.rte_horizon, "method"
     ));
-    for h in header(&m) {
+    for (_, h) in columns(&short) {
         out.push_str(&format!("  {h:>17}"));
     }
     out.push('\n');
     for method in methods(rows) {
         out.push_str(&format!("{method:<12}"));
         for i in 0..4 {
-            let v = values(rows, method, i, &short);
+            let v = values(rows, method, i);
             out.push_str(&format!(
                 "  {:>17}",
                 format!("{:.3} / {:.3}", mean(&v), median(&v))
@@ -119,8 +120,8 @@ fn improvement(rows: &[Row], short: &str) -> String {
     for method in all.into_iter().filter(|m| *m != PAPER) {
         out.push_str(&format!("{method:<12}"));
         for i in 0..4 {
-            let base = mean(&values(rows, method, i, short));
-            let ours = mean(&values(rows, PAPER, i, short));
+            let base = mean(&values(rows, method, i));
+            let ours = mean(&values(rows, PAPER, i));
             out.push_str(&format!("  {:>8.1}%", (base - ours) / base * 100.0));
         }
         out.push('\n');
@@ -128,10 +129,10 @@ fn improvement(rows: &[Row], short: &str) -> String {
     out
 }
 
-fn values(rows: &[Row], method: &str, column: usize, short: &str) -> Vec<f64> {
+fn values(rows: &[Row], method: &str, column: usize) -> Vec<f64> {
     rows.iter()
         .filter(|r| r.method == method)
-        .map(|r| columns(&r.metrics, short)[column].2)
+        .map(|r| metric_values(&r.metrics)[column])
         .collect()
 }
 
@@ -148,7 +149,7 @@ pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
             let mut o = Map::new();
             o.insert("bag".into(), json!(r.bag));
             o.insert("method".into(), json!(r.method));
-            for (key, _, v) in columns(&r.metrics, &short) {
+            for ((key, _), v) in columns(&short).into_iter().zip(metric_values(&r.metrics)) {
                 o.insert(key, number(v));
             }
             o.insert("length_m".into(), number(r.metrics.length));
@@ -165,11 +166,8 @@ pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
             o.insert("method".into(), json!(method));
             let n = rows.iter().filter(|r| r.method == method).count();
             o.insert("bags".into(), json!(n));
-            for (i, key) in ["ate", "rte", short.as_str(), "vel_rmse"]
-                .iter()
-                .enumerate()
-            {
-                let v = values(rows, method, i, &short);
+            for (i, (key, _)) in columns(&short).iter().enumerate() {
+                let v = values(rows, method, i);
                 o.insert(format!("{key}_mean"), number(mean(&v)));
                 o.insert(format!("{key}_median"), number(median(&v)));
             }
