@@ -13,7 +13,8 @@ use nalgebra::{Rotation2, UnitQuaternion, Vector2};
 use crate::align::{AlignedSample, yaw};
 use crate::bag::{Bag, BagError};
 use crate::eval::{GroundTruth, GtPose};
-use crate::pipeline::PipelineConfig;
+use crate::integrate::Integrator;
+use crate::pipeline::{Estimate, PipelineConfig};
 use crate::replay::{GROUND_TRUTH_MAX_GAP, Sample, Samples, Topics};
 use crate::resample::Resampler;
 
@@ -99,6 +100,35 @@ impl Sequence {
         let to_game = Rotation2::new(-self.gt_yaw[start + window / 2]?);
         let dt = (b.stamp_ns - a.stamp_ns) as f64 * 1e-9;
         Some(to_game * ((pb - pa) / dt))
+    }
+
+    /// Velocities of the windows starting at `starts`, integrated and stamped as the pipeline
+    /// does (window centres), for scoring with `eval`.
+    pub fn estimates(
+        &self,
+        starts: &[usize],
+        velocities: &[Vector2<f64>],
+        window: usize,
+    ) -> Vec<Estimate> {
+        let mut integrator = Integrator::default();
+        starts
+            .iter()
+            .zip(velocities)
+            .map(|(&start, &velocity)| {
+                let first = self.samples[start].stamp_ns;
+                let last = self.samples[start + window - 1].stamp_ns;
+                let stamp_ns = first + (last - first) / 2;
+                Estimate {
+                    stamp_ns,
+                    window_first_ns: first,
+                    window_last_ns: last,
+                    velocity,
+                    position: integrator.step(stamp_ns, velocity),
+                    orientation: self.samples[start + window / 2].orientation,
+                    distance: integrator.distance(),
+                }
+            })
+            .collect()
     }
 
     /// Writes the window's input, channel-major (`[6, window]`), rotated by `yaw` about z.

@@ -19,10 +19,9 @@ use serde::{Deserialize, Serialize};
 use crate::bag::BagError;
 use crate::dataset::{Sequence, WindowRef};
 use crate::eval::{EvalConfig, evaluate};
-use crate::integrate::Integrator;
 use crate::nets::weights::{self, Architecture, VelocityError, WeightsError, WeightsInfo};
 use crate::nets::{VelocityNet, inference_device, training_device};
-use crate::pipeline::{Estimate, PipelineConfig};
+use crate::pipeline::PipelineConfig;
 use crate::replay::Topics;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -296,32 +295,16 @@ fn validate(
     let (mut sq, mut sx, mut sy, mut n) = (0.0, 0.0, 0.0, 0usize);
     let (mut ate, mut vel) = (0.0, 0.0);
     for ((s, starts), v) in sequences.iter().zip(windows).zip(&predictions) {
-        let mut integrator = Integrator::default();
-        let estimates: Vec<Estimate> = starts
-            .iter()
-            .zip(v)
-            .map(|(&start, &velocity)| {
-                let first = s.samples[start].stamp_ns;
-                let last = s.samples[start + p.window - 1].stamp_ns;
-                let stamp_ns = first + (last - first) / 2;
-                if let Some(t) = s.target(start, p.window, period) {
-                    let e = velocity - t;
-                    sq += e.norm_squared();
-                    sx += e.x * e.x;
-                    sy += e.y * e.y;
-                    n += 1;
-                }
-                Estimate {
-                    stamp_ns,
-                    window_first_ns: first,
-                    window_last_ns: last,
-                    velocity,
-                    position: integrator.step(stamp_ns, velocity),
-                    orientation: s.samples[start + p.window / 2].orientation,
-                    distance: integrator.distance(),
-                }
-            })
-            .collect();
+        for (&start, &velocity) in starts.iter().zip(v) {
+            if let Some(t) = s.target(start, p.window, period) {
+                let e = velocity - t;
+                sq += e.norm_squared();
+                sx += e.x * e.x;
+                sy += e.y * e.y;
+                n += 1;
+            }
+        }
+        let estimates = s.estimates(starts, v, p.window);
         if let Ok(e) = evaluate(&estimates, &s.ground_truth, &EvalConfig::default()) {
             ate += e.metrics.ate;
             vel += e.metrics.vel_rmse;

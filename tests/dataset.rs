@@ -5,7 +5,6 @@ mod common;
 
 use inertial_odometry::dataset::Sequence;
 use inertial_odometry::eval::{EvalConfig, evaluate};
-use inertial_odometry::integrate::Integrator;
 use inertial_odometry::pipeline::{Estimate, PipelineConfig};
 use inertial_odometry::replay::Topics;
 
@@ -15,26 +14,12 @@ fn perfect_velocities_reproduce_the_ground_truth() {
     for bag in common::val_bags() {
         let s = Sequence::load(&bag, &Topics::default(), &config).unwrap();
         let period = 5_000_000;
-        let mut integrator = Integrator::default();
-        let estimates: Vec<Estimate> = s
-            .window_starts(config.window, config.stride, period)
-            .into_iter()
-            .map(|start| {
-                let velocity = s.target(start, config.window, period).unwrap();
-                let first = s.samples[start].stamp_ns;
-                let last = s.samples[start + config.window - 1].stamp_ns;
-                let stamp_ns = first + (last - first) / 2;
-                Estimate {
-                    stamp_ns,
-                    window_first_ns: first,
-                    window_last_ns: last,
-                    velocity,
-                    position: integrator.step(stamp_ns, velocity),
-                    orientation: s.samples[start + config.window / 2].orientation,
-                    distance: integrator.distance(),
-                }
-            })
+        let starts = s.window_starts(config.window, config.stride, period);
+        let velocities: Vec<_> = starts
+            .iter()
+            .map(|&i| s.target(i, config.window, period).unwrap())
             .collect();
+        let estimates = s.estimates(&starts, &velocities, config.window);
         let m = evaluate(&estimates, &s.ground_truth, &EvalConfig::default())
             .unwrap()
             .metrics;
