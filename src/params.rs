@@ -55,7 +55,7 @@ impl WeightsPaths {
 impl Default for Params {
     fn default() -> Self {
         Params {
-            method: Method::Pdr.name().into(),
+            method: Method::RoninResnet.name().into(),
             pipeline: PipelineConfig::default(),
             pdr: PdrConfig::default(),
             output: OutputConfig::default(),
