@@ -11,6 +11,14 @@ use std::path::PathBuf;
 pub use reader::{Bag, BagMessage, Messages};
 pub use writer::{BagWriter, TopicId};
 
+/// Maps an I/O error to one that names the file.
+fn io_error(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> BagError + '_ {
+    move |source| BagError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
 /// A topic as a bag declares it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TopicInfo {

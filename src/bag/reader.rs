@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use super::metadata::MetadataFile;
-use super::{BagError, TopicInfo, TopicList};
+use super::{BagError, TopicInfo, TopicList, io_error};
 
 /// An opened bag: its MCAP files and, where the bag declares them, its topics.
 #[derive(Debug, Clone)]
@@ -30,13 +30,6 @@ impl BagMessage {
 
     pub fn type_name(&self) -> &str {
         self.channel.schema.as_ref().map_or("", |s| s.name.as_str())
-    }
-}
-
-fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> BagError + '_ {
-    move |source| BagError::Io {
-        path: path.to_path_buf(),
-        source,
     }
 }
 

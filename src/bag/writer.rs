@@ -3,11 +3,11 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use super::BagError;
 use super::metadata::{
     BagInfo, FileInfo, MetadataFile, Nanoseconds, NanosecondsSinceEpoch, TopicMetadata,
     TopicWithCount,
 };
+use super::{BagError, io_error};
 use crate::msgs::{self, RosMessage};
 
 /// A channel added to a [`BagWriter`].
@@ -45,24 +45,20 @@ impl BagWriter {
             .file_name()
             .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
         let staging = target.with_file_name(format!(".{name}.partial"));
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| BagError::Io { path, source }
-        };
         if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(io(parent))?;
+            std::fs::create_dir_all(parent).map_err(io_error(parent))?;
         }
-        remove_any(&staging).map_err(io(&staging))?;
+        remove_any(&staging).map_err(io_error(&staging))?;
         let mcap_path = if bare {
             staging.clone()
         } else {
-            std::fs::create_dir(&staging).map_err(io(&staging))?;
+            std::fs::create_dir(&staging).map_err(io_error(&staging))?;
             let stem = target
                 .file_stem()
                 .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
             staging.join(format!("{stem}.mcap"))
         };
-        let file = File::create(&mcap_path).map_err(io(&mcap_path))?;
+        let file = File::create(&mcap_path).map_err(io_error(&mcap_path))?;
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("inertial_odometry ", env!("CARGO_PKG_VERSION")))
@@ -142,16 +138,12 @@ impl BagWriter {
     pub fn finish(mut self) -> Result<PathBuf, BagError> {
         let result = self.writer.finish();
         result.map_err(self.write_error())?;
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| BagError::Io { path, source }
-        };
         if !self.bare {
             let meta = self.staging.join("metadata.yaml");
-            std::fs::write(&meta, self.metadata_yaml()).map_err(io(&meta))?;
+            std::fs::write(&meta, self.metadata_yaml()).map_err(io_error(&meta))?;
         }
-        remove_any(&self.target).map_err(io(&self.target))?;
-        std::fs::rename(&self.staging, &self.target).map_err(io(&self.target))?;
+        remove_any(&self.target).map_err(io_error(&self.target))?;
+        std::fs::rename(&self.staging, &self.target).map_err(io_error(&self.target))?;
         Ok(self.target)
     }
 
