@@ -21,10 +21,15 @@ inertial_odometry:
       base_frame: base_link
       path_max_poses: 1000
       path_publish_period: 1.0  # s of stream time
-      velocity_std: 0.5   # m/s per horizontal component (twist covariance)
+      velocity_std: 0.0   # m/s per component (twist covariance); 0: the source's measured error
+      publish_tf: false   # odom -> base_link on /tf (robot_localization usually publishes it)
       position_variance_per_metre: 0.05  # m^2 per m travelled (pose covariance)
       orientation_variance: [0.01, 0.01, 0.1]  # rad^2 roll, pitch, yaw
     weights:
       # Relative paths: from the working directory if the file is there, else the project's own.
       ronin_resnet: params/ronin-resnet.bpk
       res2net_cbam: params/res2net-cbam.bpk
+    node:
+      imu_queue_depth: 50   # best-effort /imu subscription (sensor-data QoS)
+      odom_queue_depth: 100 # reliable /odom publisher
+      no_imu_warning_period: 5.0  # s of wall time without IMU before (repeated) warnings

@@ -1,4 +1,4 @@
-//! The command line: `replay` one bag, `eval` a directory of bags.
+//! The command line: `run` the node, `replay` one bag, `eval` a directory of bags, `train`.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -11,6 +11,7 @@ use crate::bag::{Bag, BagError};
 use crate::eval::{EvalConfig, EvalError, evaluate, tum};
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
+use crate::node::{self, NodeError};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
 use crate::report::{self, Row};
@@ -31,6 +32,9 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the ROS 2 node: `imu` (sensor_msgs/Imu) in, `odom` and `path` out, until SIGINT or
+    /// SIGTERM. Takes `--ros-args` as launch files pass them.
+    Run(RunArgs),
     /// Replay one bag through the pipeline: write /odom and /path to a new bag, score against
     /// ground truth when the bag has it.
     Replay(ReplayArgs),
@@ -38,6 +42,16 @@ pub enum Command {
     Eval(EvalArgs),
     /// Train a velocity network on bags with ground truth (checkpoints every epoch; resumable).
     Train(TrainArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// ROS 2 parameter file, read before any `--ros-args --params-file`.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Velocity source (default: the parameter `method`).
+    #[arg(long)]
+    pub method: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -144,6 +158,8 @@ pub enum CliError {
     #[error(transparent)]
     Train(#[from] TrainError),
     #[error(transparent)]
+    Node(#[from] NodeError),
+    #[error(transparent)]
     Method(#[from] UnknownMethod),
     #[error("{bag}: {source}")]
     Eval { bag: String, source: EvalError },
@@ -162,15 +178,15 @@ pub enum CliError {
 }
 
 /// `--params`, then `--ros-args --params-file`s, then `-p` overrides, as the node takes them.
-fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
-    let files: Vec<PathBuf> = common
-        .params
-        .iter()
-        .chain(&ros.params_files)
-        .cloned()
-        .collect();
+fn resolve_params(file: Option<&PathBuf>, ros: &RosArgs) -> Result<Params, CliError> {
+    let files: Vec<PathBuf> = file.into_iter().chain(&ros.params_files).cloned().collect();
     let node = ros.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME);
-    let mut params = Params::resolve(&files, &ros.params, node)?;
+    Ok(Params::resolve(&files, &ros.params, node)?)
+}
+
+/// Replay and eval batch windows (`--batch`); the node keeps `pipeline.batch`.
+fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
+    let mut params = resolve_params(common.params.as_ref(), ros)?;
     if common.batch == 0 {
         return Err(CliError::Usage("--batch must be at least 1".into()));
     }
@@ -418,10 +434,57 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
 /// Runs a command. `ros` holds the `--ros-args` section, split off before clap parses the rest.
 pub fn run(cli: &Cli, ros: &RosArgs) -> Result<(), CliError> {
     match &cli.command {
+        Command::Run(a) => run_node(a, ros),
         Command::Replay(a) => run_replay(a, ros),
         Command::Eval(a) => run_eval(a, ros),
         Command::Train(a) => run_train(a),
     }
+}
+
+/// Our log lines at `--log-level` (ROS's names), the libraries' at warn; `RUST_LOG` overrides.
+fn init_logging(level: Option<&str>) -> Result<(), CliError> {
+    let level = match level.unwrap_or("info").to_ascii_lowercase().as_str() {
+        "debug" => "debug",
+        "info" => "info",
+        "warn" => "warn",
+        "error" | "fatal" => "error",
+        other => {
+            return Err(CliError::Usage(format!(
+                "--log-level {other}: use debug, info, warn, error or fatal"
+            )));
+        }
+    };
+    // RustDDS warns about every interface it may not use, and its UDP listener errors about
+    // multicast groups it never joined on loopback-only runs.
+    let filters = format!(
+        "warn,rustdds=error,rustdds::network::udp_listener=off,\
+         ros2_client::distributions=error,inertial_odometry={level}"
+    );
+    let _ = env_logger::Builder::new()
+        .parse_filters(&filters)
+        .parse_env("RUST_LOG")
+        .try_init();
+    Ok(())
+}
+
+pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
+    init_logging(ros.log_level.as_deref())?;
+    let mut params = resolve_params(args.params.as_ref(), ros)?;
+    if let Some(m) = &args.method {
+        params.method = m.parse::<Method>()?.name().into();
+    }
+    let (stop, stopped) = smol::channel::bounded(1);
+    let signals = AtomicUsize::new(0);
+    // The first SIGINT/SIGTERM stops the node cleanly; a second one kills it.
+    ctrlc::set_handler(move || {
+        if signals.fetch_add(1, Ordering::Relaxed) > 0 {
+            std::process::exit(130);
+        }
+        let _ = stop.try_send(());
+    })
+    .map_err(|e| CliError::Usage(format!("cannot install the signal handler: {e}")))?;
+    node::run(&params, ros, stopped)?;
+    Ok(())
 }
 
 fn architecture(args: &TrainArgs) -> Result<Architecture, CliError> {

@@ -1,7 +1,8 @@
 //! Pedestrian inertial odometry from a smartphone-class IMU.
 //!
 //! The pure pipeline ([`pipeline`]) turns IMU samples into velocities and poses; [`replay`] drives
-//! it from MCAP bags and [`eval`] scores it against ground truth.
+//! it from MCAP bags, [`node`] from a live ROS 2 topic, and [`eval`] scores it against ground
+//! truth.
 
 pub mod align;
 pub mod bag;
@@ -12,6 +13,7 @@ pub mod imu;
 pub mod integrate;
 pub mod msgs;
 pub mod nets;
+pub mod node;
 pub mod output;
 pub mod params;
 pub mod pdr;

@@ -124,6 +124,14 @@ pub trait RosMessage: Serialize + DeserializeOwned {
     fn schema() -> String {
         schema_text(Self::TYPE_NAME)
     }
+
+    /// The type as DDS names it (`sensor_msgs::msg::dds_::Imu_`), for ros2-client topics.
+    fn dds_type() -> ros2_client::MessageTypeName {
+        let (package, name) = Self::TYPE_NAME
+            .split_once("/msg/")
+            .expect("TYPE_NAME is pkg/msg/Type");
+        ros2_client::MessageTypeName::new(package, name)
+    }
 }
 
 /// `pkg/msg/Type` -> `pkg/Type`, the form used inside definitions.
@@ -306,6 +314,12 @@ pub struct Path {
 pub struct TfMessage {
     pub transforms: Vec<TransformStamped>,
 }
+
+// The same structs travel over DDS: ros2-client serialises them with cdr-encoding too.
+impl ros2_client::Message for Imu {}
+impl ros2_client::Message for Odometry {}
+impl ros2_client::Message for Path {}
+impl ros2_client::Message for TfMessage {}
 
 impl RosMessage for Imu {
     const TYPE_NAME: &'static str = "sensor_msgs/msg/Imu";

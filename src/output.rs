@@ -22,12 +22,15 @@ pub struct OutputConfig {
     pub path_max_poses: usize,
     /// Seconds of stream time between two published paths.
     pub path_publish_period: f64,
-    /// Standard deviation of each horizontal velocity component, m/s.
+    /// Standard deviation of each velocity component, m/s. 0 takes the velocity source's own
+    /// measured error (a network's is in its weights' `.json`).
     pub velocity_std: f64,
     /// Horizontal position variance added per metre travelled, m^2/m.
     pub position_variance_per_metre: f64,
     /// Orientation variance (roll, pitch, yaw), rad^2, as the game rotation vector is trusted.
     pub orientation_variance: [f64; 3],
+    /// Also broadcast odom -> base_link on `/tf` (off: robot_localization publishes it).
+    pub publish_tf: bool,
 }
 
 impl Default for OutputConfig {
@@ -37,9 +40,10 @@ impl Default for OutputConfig {
             base_frame: "base_link".into(),
             path_max_poses: 1000,
             path_publish_period: 1.0,
-            velocity_std: 0.5,
+            velocity_std: 0.0,
             position_variance_per_metre: 0.05,
             orientation_variance: [0.01, 0.01, 0.1],
+            publish_tf: false,
         }
     }
 }
@@ -82,11 +86,30 @@ fn pose(e: &Estimate) -> msgs::Pose {
     }
 }
 
-pub fn odometry(e: &Estimate, config: &OutputConfig) -> msgs::Odometry {
+/// The twist's standard deviation per component: `velocity_std`, or the source's measured
+/// velocity RMSE spread over the two horizontal components. The same variance on every axis
+/// keeps it unchanged by the rotation into the body frame (vertical velocity is taken as zero,
+/// which holds for walking about as well as the horizontal estimate does).
+pub fn velocity_std(config: &OutputConfig, measured_rmse: Option<f64>) -> Result<f64, String> {
+    if config.velocity_std > 0.0 {
+        return Ok(config.velocity_std);
+    }
+    match measured_rmse {
+        Some(rmse) if rmse > 0.0 => Ok(rmse * std::f64::consts::FRAC_1_SQRT_2),
+        _ => Err(
+            "output.velocity_std is 0 (use the measured error) but the velocity source \
+                  carries no measured error: set output.velocity_std"
+                .into(),
+        ),
+    }
+}
+
+/// `velocity_std` is the resolved one (see [`velocity_std`]).
+pub fn odometry(e: &Estimate, config: &OutputConfig, velocity_std: f64) -> msgs::Odometry {
     let v_body = e.orientation.inverse() * Vector3::new(e.velocity.x, e.velocity.y, 0.0);
     let position_var = 1e-6 + config.position_variance_per_metre * e.distance;
     let [roll, pitch, yaw] = config.orientation_variance;
-    let v_var = config.velocity_std * config.velocity_std;
+    let v_var = velocity_std * velocity_std;
     msgs::Odometry {
         header: header(e.stamp_ns, &config.odom_frame),
         child_frame_id: config.base_frame.clone(),
@@ -119,6 +142,76 @@ pub fn odometry(e: &Estimate, config: &OutputConfig) -> msgs::Odometry {
                 UNKNOWN_VARIANCE,
             ]),
         },
+    }
+}
+
+/// odom -> base_link for `/tf`, from the same pose as the odometry.
+pub fn transform(e: &Estimate, config: &OutputConfig) -> msgs::TfMessage {
+    let p = pose(e);
+    msgs::TfMessage {
+        transforms: vec![msgs::TransformStamped {
+            header: header(e.stamp_ns, &config.odom_frame),
+            child_frame_id: config.base_frame.clone(),
+            transform: msgs::Transform {
+                translation: msgs::Vector3 {
+                    x: p.position.x,
+                    y: p.position.y,
+                    z: p.position.z,
+                },
+                rotation: p.orientation,
+            },
+        }],
+    }
+}
+
+/// What one estimate publishes.
+#[derive(Debug, Clone)]
+pub struct Published {
+    pub odometry: msgs::Odometry,
+    /// When the path is due.
+    pub path: Option<msgs::Path>,
+    /// When `publish_tf` is on.
+    pub tf: Option<msgs::TfMessage>,
+}
+
+/// Turns estimates into messages. The node and the replay both publish through this, so the bag
+/// replay writes holds what the node sends.
+#[derive(Debug, Clone)]
+pub struct Outputs {
+    config: OutputConfig,
+    velocity_std: f64,
+    path: PathBuilder,
+}
+
+impl Outputs {
+    /// `measured_rmse`: the velocity source's measured error, used when `velocity_std` is 0.
+    pub fn new(config: &OutputConfig, measured_rmse: Option<f64>) -> Result<Self, String> {
+        Ok(Outputs {
+            config: config.clone(),
+            velocity_std: velocity_std(config, measured_rmse)?,
+            path: PathBuilder::new(config),
+        })
+    }
+
+    pub fn velocity_std(&self) -> f64 {
+        self.velocity_std
+    }
+
+    pub fn publishes_tf(&self) -> bool {
+        self.config.publish_tf
+    }
+
+    pub fn push(&mut self, e: &Estimate) -> Published {
+        Published {
+            odometry: odometry(e, &self.config, self.velocity_std),
+            path: self.path.push(e),
+            tf: self.config.publish_tf.then(|| transform(e, &self.config)),
+        }
+    }
+
+    /// The path with the poses not yet published, if any (end of stream, or input paused).
+    pub fn flush_path(&mut self) -> Option<msgs::Path> {
+        self.path.flush()
     }
 }
 
@@ -162,7 +255,7 @@ impl PathBuilder {
         })
     }
 
-    /// The path as it stands, stamped with its newest pose (to publish at the end of a stream).
+    /// The path as it stands, stamped with its newest pose.
     pub fn path(&self) -> msgs::Path {
         let stamp = self
             .poses
@@ -177,11 +270,13 @@ impl PathBuilder {
         }
     }
 
-    /// True when poses were added since the last published path.
-    pub fn has_unpublished(&self) -> bool {
-        self.poses
-            .back()
-            .is_some_and(|p| Some(p.header.stamp.to_nanos()) != self.last_published_ns)
+    /// The path, if poses were added since the last one published; counts as published.
+    pub fn flush(&mut self) -> Option<msgs::Path> {
+        let newest = self.poses.back()?.header.stamp.to_nanos();
+        (Some(newest) != self.last_published_ns).then(|| {
+            self.last_published_ns = Some(newest);
+            self.path()
+        })
     }
 }
 
@@ -206,14 +301,14 @@ mod tests {
     #[test]
     fn twist_is_expressed_in_the_body_frame() {
         // The phone faces world +y (yaw 90 degrees) and walks along +y: body x forward.
-        let o = odometry(&estimate(7, FRAC_PI_2), &OutputConfig::default());
+        let o = odometry(&estimate(7, FRAC_PI_2), &OutputConfig::default(), 0.4);
         assert!((o.twist.twist.linear.x - 1.2).abs() < 1e-12);
         assert!(o.twist.twist.linear.y.abs() < 1e-12);
         assert_eq!(o.header.frame_id, "odom");
         assert_eq!(o.child_frame_id, "base_link");
         assert_eq!(o.pose.pose.position.x, 3.0);
         assert!((o.pose.covariance[0] - (1e-6 + 0.5)).abs() < 1e-12);
-        assert!(o.twist.covariance[0] > 0.0 && o.twist.covariance[7] > 0.0);
+        assert!((o.twist.covariance[0] - 0.16).abs() < 1e-12 && o.twist.covariance[7] > 0.0);
     }
 
     #[test]
@@ -231,7 +326,33 @@ mod tests {
             .collect();
         // Due at 0 s, 1 s and 2 s of stream time.
         assert_eq!(published, vec![1, 5, 5]);
-        assert!(p.has_unpublished());
-        assert_eq!(p.path().header.stamp.to_nanos(), 59 * 50_000_000);
+        let last = p.flush().expect("poses since 2 s are unpublished");
+        assert_eq!(last.header.stamp.to_nanos(), 59 * 50_000_000);
+        assert!(p.flush().is_none(), "flushed once");
+    }
+
+    #[test]
+    fn twist_deviation_comes_from_the_parameter_or_the_measured_error() {
+        let mut config = OutputConfig::default();
+        assert_eq!(config.velocity_std, 0.0, "measured by default");
+        let std = velocity_std(&config, Some(0.6)).unwrap();
+        assert!((std - 0.6 / 2f64.sqrt()).abs() < 1e-12);
+        assert!(
+            velocity_std(&config, None)
+                .unwrap_err()
+                .contains("set output.velocity_std")
+        );
+        config.velocity_std = 0.3;
+        assert_eq!(velocity_std(&config, None).unwrap(), 0.3);
+        config.publish_tf = true;
+        let mut outputs = Outputs::new(&config, None).unwrap();
+        let p = outputs.push(&estimate(5, 0.0));
+        let tf = p.tf.expect("tf on");
+        assert_eq!(tf.transforms[0].child_frame_id, "base_link");
+        assert_eq!(
+            tf.transforms[0].transform.translation.x,
+            p.odometry.pose.pose.position.x
+        );
+        assert!(p.path.is_some(), "the first path is due at once");
     }
 }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::node::NodeConfig;
 use crate::output::OutputConfig;
 use crate::pdr::PdrConfig;
 use crate::pipeline::PipelineConfig;
@@ -23,6 +24,8 @@ pub struct Params {
     pub pdr: PdrConfig,
     pub output: OutputConfig,
     pub weights: WeightsPaths,
+    /// The live node's queues and watchdog (replay ignores them).
+    pub node: NodeConfig,
 }
 
 /// Where the networks' weights are. Relative paths are taken from the working directory if the
@@ -60,6 +63,7 @@ impl Default for Params {
             pdr: PdrConfig::default(),
             output: OutputConfig::default(),
             weights: WeightsPaths::default(),
+            node: NodeConfig::default(),
         }
     }
 }
@@ -146,6 +150,19 @@ impl Params {
         }
         if self.pdr.lowpass_hz >= p.rate_hz / 2.0 {
             return Err("pdr.lowpass_hz must be below half of pipeline.rate_hz".into());
+        }
+        if self.node.imu_queue_depth == 0 || self.node.odom_queue_depth == 0 {
+            return Err("node.imu_queue_depth and node.odom_queue_depth must be >= 1".into());
+        }
+        if !(self.node.no_imu_warning_period.is_finite() && self.node.no_imu_warning_period > 0.0) {
+            return Err("node.no_imu_warning_period must be > 0".into());
+        }
+        if !(self.output.velocity_std >= 0.0 && self.output.position_variance_per_metre >= 0.0) {
+            return Err(
+                "output.velocity_std and output.position_variance_per_metre must be >= 0 \
+                        (velocity_std 0: the source's measured error)"
+                    .into(),
+            );
         }
         self.method().map(|_| ())
     }

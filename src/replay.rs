@@ -14,7 +14,7 @@ use crate::eval::{GroundTruth, GtPose};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
-use crate::output::{PathBuilder, odometry};
+use crate::output::Outputs;
 use crate::params::Params;
 use crate::pipeline::{Counters, Estimate, Pipeline};
 use crate::velocity::Method;
@@ -46,6 +46,8 @@ pub enum ReplayError {
     Bag(#[from] BagError),
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    #[error("{0}")]
+    Output(String),
 }
 
 /// Where and how to write the output bag.
@@ -55,6 +57,8 @@ pub struct OutputOptions {
     pub overwrite: bool,
     pub odom_topic: String,
     pub path_topic: String,
+    /// Written when `output.publish_tf` is on.
+    pub tf_topic: String,
 }
 
 impl OutputOptions {
@@ -64,6 +68,7 @@ impl OutputOptions {
             overwrite,
             odom_topic: "/odom".into(),
             path_topic: "/path".into(),
+            tf_topic: "/tf".into(),
         }
     }
 }
@@ -89,7 +94,8 @@ struct OutputBag {
     writer: BagWriter,
     odom: TopicId,
     path: TopicId,
-    path_builder: PathBuilder,
+    tf: Option<TopicId>,
+    outputs: Outputs,
     ground_truth: Option<TopicId>,
     ground_truth_topic: String,
     /// Ground truth held back until the estimates (window centres, ~0.5 s behind the IMU)
@@ -98,15 +104,20 @@ struct OutputBag {
 }
 
 impl OutputBag {
-    fn create(options: &OutputOptions, params: &Params, gt_topic: &str) -> Result<Self, BagError> {
+    fn create(options: &OutputOptions, outputs: Outputs, gt_topic: &str) -> Result<Self, BagError> {
         let mut writer = BagWriter::create(&options.path, options.overwrite)?;
         let odom = writer.add_topic(&options.odom_topic, msgs::Odometry::TYPE_NAME)?;
         let path = writer.add_topic(&options.path_topic, msgs::Path::TYPE_NAME)?;
+        let tf = outputs
+            .publishes_tf()
+            .then(|| writer.add_topic(&options.tf_topic, msgs::TfMessage::TYPE_NAME))
+            .transpose()?;
         Ok(OutputBag {
             writer,
             odom,
             path,
-            path_builder: PathBuilder::new(&params.output),
+            tf,
+            outputs,
             ground_truth: None,
             ground_truth_topic: gt_topic.to_string(),
             pending: VecDeque::new(),
@@ -138,20 +149,22 @@ impl OutputBag {
         Ok(())
     }
 
-    fn write(&mut self, e: &Estimate, params: &Params) -> Result<(), BagError> {
+    fn write(&mut self, e: &Estimate) -> Result<(), BagError> {
         let t = e.stamp_ns.max(0) as u64;
         self.flush_ground_truth(t)?;
-        self.writer
-            .write(self.odom, t, &odometry(e, &params.output))?;
-        if let Some(path) = self.path_builder.push(e) {
+        let published = self.outputs.push(e);
+        self.writer.write(self.odom, t, &published.odometry)?;
+        if let Some(path) = published.path {
             self.writer.write(self.path, t, &path)?;
+        }
+        if let (Some(id), Some(tf)) = (self.tf, published.tf) {
+            self.writer.write(id, t, &tf)?;
         }
         Ok(())
     }
 
     fn finish(mut self) -> Result<PathBuf, BagError> {
-        if self.path_builder.has_unpublished() {
-            let path = self.path_builder.path();
+        if let Some(path) = self.outputs.flush_path() {
             let t = path.header.stamp.to_nanos() as u64;
             self.writer.write(self.path, t, &path)?;
         }
@@ -315,8 +328,7 @@ impl Iterator for Samples<'_> {
 }
 
 /// State of one replay while the bag streams by.
-struct Replayer<'a> {
-    params: &'a Params,
+struct Replayer {
     pipelines: Vec<(Method, Pipeline, Vec<Estimate>)>,
     out: Option<OutputBag>,
     gt_poses: Vec<GtPose>,
@@ -326,7 +338,7 @@ struct Replayer<'a> {
     keep_estimates: bool,
 }
 
-impl Replayer<'_> {
+impl Replayer {
     fn handle(&mut self, sample: Sample) -> Result<(), BagError> {
         match sample {
             Sample::Imu(s) => self.imu(&s),
@@ -365,7 +377,7 @@ impl Replayer<'_> {
                 && let Some(out) = &mut self.out
             {
                 for e in &self.fresh {
-                    out.write(e, self.params)?;
+                    out.write(e)?;
                 }
             }
             if self.keep_estimates {
@@ -387,18 +399,26 @@ pub fn replay(
     progress: &mut dyn FnMut(u64),
 ) -> Result<ReplayResult, ReplayError> {
     let mut samples = Samples::new(bag, topics)?;
+    let sources = methods
+        .iter()
+        .map(|&m| m.build(params))
+        .collect::<Result<Vec<_>, WeightsError>>()?;
+    // The output bag carries the first method, with that method's covariance.
+    let out = match (output, sources.first()) {
+        (Some(o), Some(source)) => {
+            let outputs = Outputs::new(&params.output, source.measured_rmse())
+                .map_err(ReplayError::Output)?;
+            Some(OutputBag::create(o, outputs, &topics.ground_truth)?)
+        }
+        _ => None,
+    };
     let mut r = Replayer {
-        params,
         pipelines: methods
             .iter()
-            .map(|&m| {
-                let source = m.build(params)?;
-                Ok((m, Pipeline::new(&params.pipeline, source), Vec::new()))
-            })
-            .collect::<Result<_, WeightsError>>()?,
-        out: output
-            .map(|o| OutputBag::create(o, params, &topics.ground_truth))
-            .transpose()?,
+            .zip(sources)
+            .map(|(&m, source)| (m, Pipeline::new(&params.pipeline, source), Vec::new()))
+            .collect(),
+        out,
         gt_poses: Vec::new(),
         imu_span: None,
         fresh: Vec::new(),

@@ -28,6 +28,12 @@ pub trait VelocitySource: Send {
 
     /// The stream restarted after a hole: forget anything carried between windows.
     fn reset(&mut self) {}
+
+    /// RMSE of this source's window velocities against ground truth on validation bags, m/s:
+    /// what the odometry's twist covariance is made from. `None` when never measured.
+    fn measured_rmse(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// Standing still: the floor every method must beat (the mocap room caps ATE/RTE, not this).
@@ -37,6 +43,11 @@ pub struct Zero;
 impl VelocitySource for Zero {
     fn velocity(&mut self, _window: &Window<'_>) -> Vector2<f64> {
         Vector2::zeros()
+    }
+
+    /// Mean over the val bags, `inertial_odometry eval ../shared/data/tyrex/val --method zero`.
+    fn measured_rmse(&self) -> Option<f64> {
+        Some(0.793)
     }
 }
 

@@ -26,7 +26,8 @@ fn params_file(dir: &Path, ronin: &Path, paper: &Path) -> std::path::PathBuf {
     std::fs::write(
         &p,
         format!(
-            "inertial_odometry:\n  ros__parameters:\n    weights:\n      ronin_resnet: {}\n      res2net_cbam: {}\n",
+            // Random weights carry no measured error, so the twist deviation is given.
+            "inertial_odometry:\n  ros__parameters:\n    output: {{velocity_std: 0.5}}\n    weights:\n      ronin_resnet: {}\n      res2net_cbam: {}\n",
             ronin.display(),
             paper.display()
         ),

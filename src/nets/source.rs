@@ -62,4 +62,8 @@ impl VelocitySource for NetworkSource {
         let v = v.expect("network output is f32");
         out.extend(v.chunks(2).map(|p| Vector2::new(p[0] as f64, p[1] as f64)));
     }
+
+    fn measured_rmse(&self) -> Option<f64> {
+        self.info.velocity_error.map(|e| e.rmse)
+    }
 }

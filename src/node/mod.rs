@@ -1,0 +1,447 @@
+//! The live driver: a ROS 2 node (ros2-client on RustDDS) that feeds `imu` through the same
+//! [`Pipeline`] replay drives and publishes what [`Outputs`] makes of each estimate, so what
+//! `eval` measures on a bag is what the node publishes.
+//!
+//! Stamps are the IMU header stamps (never the wall clock): an odometry message is stamped with
+//! the centre of the 1 s window its velocity describes, half a window behind the newest IMU.
+
+pub mod environment;
+pub mod latency;
+pub mod parameters;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use log::{info, warn};
+use ros2_client::qos::{History, QosProfile, WhenFull};
+use ros2_client::{Context, CreateError, Name, NodeName, NodeOptions, Publisher};
+use serde::{Deserialize, Serialize};
+use smol::channel::Receiver;
+use smol::stream::StreamExt;
+
+use crate::imu::ImuSample;
+use crate::msgs::{self, RosMessage};
+use crate::nets::weights::WeightsError;
+use crate::output::Outputs;
+use crate::params::{DEFAULT_NODE_NAME, Params};
+use crate::pipeline::{Counters, Estimate, Outcome, Pipeline};
+use crate::ros_args::RosArgs;
+use environment::{DiscoveryRange, Environment, EnvironmentError};
+use latency::Latency;
+
+/// The node's own parameters (section `node:`): queues and watchdog.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NodeConfig {
+    /// Depth of the best-effort `imu` subscription (sensor-data QoS), messages.
+    pub imu_queue_depth: usize,
+    /// Depth of the reliable `odom` publisher, messages.
+    pub odom_queue_depth: usize,
+    /// Wall-clock seconds without IMU before warning (and between repeated warnings).
+    pub no_imu_warning_period: f64,
+}
+
+impl Default for NodeConfig {
+    fn default() -> Self {
+        NodeConfig {
+            imu_queue_depth: 50,
+            odom_queue_depth: 100,
+            no_imu_warning_period: 5.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Environment(#[from] EnvironmentError),
+    #[error("DDS: {0}")]
+    Dds(#[from] CreateError),
+    #[error("cannot create the node: {0:?}")]
+    Node(ros2_client::NodeCreateError),
+    #[error("`{name}` is not a valid ROS name: {reason}")]
+    Name { name: String, reason: String },
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    #[error("{0}")]
+    Output(String),
+}
+
+/// What a run did, logged at shutdown (and read by the latency benchmark).
+#[derive(Debug, Clone, Default)]
+pub struct NodeStats {
+    pub imu_messages: u64,
+    pub counters: Counters,
+    pub odometry_published: u64,
+    pub paths_published: u64,
+    pub publish_errors: u64,
+    /// IMU message taken -> the odometry it completed published.
+    pub latency: Latency,
+}
+
+/// Resolved names: the node's, and its topics after remapping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Names {
+    pub node: String,
+    pub namespace: String,
+    pub imu: String,
+    pub odom: String,
+    pub path: String,
+    pub tf: String,
+}
+
+impl Names {
+    /// Topic names are relative (`imu`), so `__ns` moves them; `-r imu:=/phone/imu` remaps.
+    /// All come out absolute (ros2-client would turn a relative name in `/` into `//imu`).
+    pub fn new(ros: &RosArgs) -> Self {
+        let node = ros.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME);
+        let namespace = ros.namespace.clone().unwrap_or_else(|| "/".into());
+        let topic = |name: &str| {
+            let remapped = ros.remap(node, name);
+            if remapped.starts_with('/') {
+                remapped.to_string()
+            } else {
+                format!("{}/{remapped}", namespace.trim_end_matches('/'))
+            }
+        };
+        Names {
+            node: node.to_string(),
+            namespace: namespace.clone(),
+            imu: topic("imu"),
+            odom: topic("odom"),
+            path: topic("path"),
+            tf: topic("/tf"),
+        }
+    }
+}
+
+fn ros_name(name: &str) -> Result<Name, NodeError> {
+    Name::parse(name).map_err(|e| NodeError::Name {
+        name: name.to_string(),
+        reason: format!("{e:?}"),
+    })
+}
+
+/// Publishers of the node's outputs; a failed write is logged and counted, never fatal.
+struct Publishers {
+    odom: Publisher<msgs::Odometry>,
+    path: Publisher<msgs::Path>,
+    tf: Option<Publisher<msgs::TfMessage>>,
+}
+
+impl Publishers {
+    fn publish(&self, outputs: &mut Outputs, e: &Estimate, stats: &mut NodeStats) {
+        let p = outputs.push(e);
+        match self.odom.publish(p.odometry) {
+            Ok(()) => stats.odometry_published += 1,
+            Err(err) => {
+                stats.publish_errors += 1;
+                warn!("odom not published: {err:?}");
+            }
+        }
+        if let Some(path) = p.path {
+            self.publish_path(path, stats);
+        }
+        if let (Some(publisher), Some(tf)) = (&self.tf, p.tf)
+            && let Err(err) = publisher.publish(tf)
+        {
+            stats.publish_errors += 1;
+            warn!("tf not published: {err:?}");
+        }
+    }
+
+    fn publish_path(&self, path: msgs::Path, stats: &mut NodeStats) {
+        match self.path.publish(path) {
+            Ok(()) => stats.paths_published += 1,
+            Err(err) => {
+                stats.publish_errors += 1;
+                warn!("path not published: {err:?}");
+            }
+        }
+    }
+}
+
+#[allow(clippy::large_enum_variant)] // one lives at a time, on the stack
+enum Event {
+    Imu(ros2_client::ReadResult<(msgs::Imu, ros2_client::MessageInfo)>),
+    Idle,
+    Stop,
+}
+
+/// Drops are logged at most this often, as one line with counts (a NaN storm at 200 Hz must
+/// not flood the log).
+const DROP_LOG_PERIOD: Duration = Duration::from_secs(1);
+
+/// Without IMU for this long, the path is flushed so subscribers see the trajectory's end.
+const IDLE_FLUSH: Duration = Duration::from_secs(1);
+
+/// Runs the node until `stop` receives (or closes). The velocity source is built first, so a
+/// missing weights file fails before anything joins the network.
+pub fn run(params: &Params, ros: &RosArgs, stop: Receiver<()>) -> Result<NodeStats, NodeError> {
+    let method = params.method().map_err(NodeError::Output)?;
+    let source = method.build(params)?;
+    let outputs =
+        Outputs::new(&params.output, source.measured_rmse()).map_err(NodeError::Output)?;
+    let pipeline = Pipeline::new(&params.pipeline, source);
+
+    let env = Environment::from_env()?;
+    if env.range == DiscoveryRange::Off {
+        warn!(
+            "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: RustDDS cannot disable discovery; running on \
+             loopback only (as LOCALHOST)"
+        );
+    }
+    let context = Context::from_domain_participant(env.participant()?)?;
+    let names = Names::new(ros);
+    let node_name = NodeName::new(&names.namespace, &names.node).map_err(|e| NodeError::Name {
+        name: format!("{}/{}", names.namespace, names.node),
+        reason: format!("{e:?}"),
+    })?;
+    // Declaring goes through the validator too: only changes after start-up are refused.
+    let started_up = Arc::new(AtomicBool::new(false));
+    let declared = started_up.clone();
+    let mut options = NodeOptions::new()
+        .enable_rosout(true)
+        .parameter_validator(Box::new(move |name, _| {
+            if !declared.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            Err(format!(
+                "{name} is read-only while the node runs: restart it with -p {name}:=VALUE"
+            ))
+        }));
+    for (name, value) in parameters::declared(params) {
+        options = options.declare_parameter(&name, value);
+    }
+    let mut node = context
+        .new_node(node_name, options)
+        .map_err(NodeError::Node)?;
+    started_up.store(true, Ordering::Relaxed);
+
+    let node_config = &params.node;
+    let sensor_qos = QosProfile::subscription_default().history(History::KeepLast {
+        depth: node_config.imu_queue_depth.max(1),
+    });
+    let reliable = |depth: usize| {
+        QosProfile::publisher_default()
+            .reliability_reliable(WhenFull::DEFAULT)
+            .history(History::KeepLast {
+                depth: depth.max(1),
+            })
+    };
+    let imu_topic =
+        node.create_topic(&ros_name(&names.imu)?, msgs::Imu::dds_type(), &sensor_qos)?;
+    let odom_qos = reliable(node_config.odom_queue_depth);
+    let odom_topic = node.create_topic(
+        &ros_name(&names.odom)?,
+        msgs::Odometry::dds_type(),
+        &odom_qos,
+    )?;
+    let path_qos = reliable(2);
+    let path_topic =
+        node.create_topic(&ros_name(&names.path)?, msgs::Path::dds_type(), &path_qos)?;
+    let imu = node.create_subscription::<msgs::Imu>(&imu_topic, Some(sensor_qos))?;
+    let tf = if params.output.publish_tf {
+        let tf_qos = reliable(100);
+        let topic =
+            node.create_topic(&ros_name(&names.tf)?, msgs::TfMessage::dds_type(), &tf_qos)?;
+        Some(node.create_publisher(&topic, Some(tf_qos))?)
+    } else {
+        None
+    };
+    let publishers = Publishers {
+        odom: node.create_publisher(&odom_topic, Some(odom_qos))?,
+        path: node.create_publisher(&path_topic, Some(path_qos))?,
+        tf,
+    };
+
+    // The spinner serves discovery and the parameter services on its own thread, so they
+    // answer while the network runs.
+    let spinner = node.spinner()?;
+    let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
+    info!(
+        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {method}, twist std {:.3} m/s",
+        node.fully_qualified_name(),
+        env.domain_id,
+        env.range,
+        names.imu,
+        msgs::Imu::TYPE_NAME,
+        names.odom,
+        names.path,
+        outputs.velocity_std()
+    );
+
+    let mut driver = Driver {
+        pipeline,
+        outputs,
+        publishers,
+        stats: NodeStats::default(),
+        estimates: Vec::new(),
+        logged: Counters::default(),
+        last_drop_log: Instant::now(),
+    };
+    let warn_period = Duration::from_secs_f64(node_config.no_imu_warning_period);
+    let mut last_imu = Instant::now();
+    let mut last_warning = Instant::now();
+    smol::block_on(async {
+        let mut stream = std::pin::pin!(imu.async_stream());
+        loop {
+            let event = smol::future::or(
+                async { stream.next().await.map_or(Event::Stop, Event::Imu) },
+                smol::future::or(
+                    async {
+                        // A closed channel stops too: whoever held the sender is gone.
+                        let _ = stop.recv().await;
+                        Event::Stop
+                    },
+                    async {
+                        smol::Timer::after(IDLE_FLUSH).await;
+                        Event::Idle
+                    },
+                ),
+            )
+            .await;
+            match event {
+                Event::Stop => break,
+                Event::Imu(Err(e)) => warn!("{}: unreadable message: {e:?}", names.imu),
+                Event::Imu(Ok((msg, _))) => {
+                    last_imu = Instant::now();
+                    driver.imu(&msg, last_imu);
+                }
+                Event::Idle => {
+                    driver.flush_path();
+                    let since = last_imu.elapsed();
+                    if since >= warn_period && last_warning.elapsed() >= warn_period {
+                        last_warning = Instant::now();
+                        warn!(
+                            "no IMU message on {} for {:.0} s ({} publisher(s) matched)",
+                            names.imu,
+                            since.as_secs_f64(),
+                            imu.get_publisher_count(&node)
+                        );
+                    }
+                }
+            }
+        }
+    });
+    let stats = driver.finish();
+    info!(
+        "stopping: {} IMU messages, {} odometry, {} paths, {} publish errors; latency {}",
+        stats.imu_messages,
+        stats.odometry_published,
+        stats.paths_published,
+        stats.publish_errors,
+        stats.latency.summary()
+    );
+    // Dropping the node stops its spinner.
+    drop(imu);
+    drop(node);
+    let _ = spin_thread.join();
+    Ok(stats)
+}
+
+/// The node's per-message work: pipeline in, messages out, counts and throttled logs.
+struct Driver {
+    pipeline: Pipeline,
+    outputs: Outputs,
+    publishers: Publishers,
+    stats: NodeStats,
+    estimates: Vec<Estimate>,
+    /// Counters as of the last drop log line.
+    logged: Counters,
+    last_drop_log: Instant,
+}
+
+impl Driver {
+    /// `taken`: when the message left DDS, the start of the latency measured.
+    fn imu(&mut self, msg: &msgs::Imu, taken: Instant) {
+        self.stats.imu_messages += 1;
+        let outcome = self
+            .pipeline
+            .push(&ImuSample::from(msg), &mut self.estimates);
+        if let Outcome::AcceptedAfterGap(seconds) = outcome {
+            let c = self.pipeline.counters();
+            info!(
+                "IMU stamps jump {seconds:.3} s: window restarted, position held (gaps {}, \
+                 dropped {})",
+                c.gaps,
+                c.dropped()
+            );
+        }
+        let completed = !self.estimates.is_empty();
+        for e in self.estimates.drain(..) {
+            self.publishers
+                .publish(&mut self.outputs, &e, &mut self.stats);
+        }
+        if completed {
+            self.stats.latency.record(taken.elapsed());
+        }
+        if self.pipeline.counters().dropped() > self.logged.dropped()
+            && self.last_drop_log.elapsed() >= DROP_LOG_PERIOD
+        {
+            self.log_drops();
+        }
+    }
+
+    fn flush_path(&mut self) {
+        if let Some(path) = self.outputs.flush_path() {
+            self.publishers.publish_path(path, &mut self.stats);
+        }
+    }
+
+    fn log_drops(&mut self) {
+        let (now, before) = (self.pipeline.counters(), self.logged);
+        warn!(
+            "dropped {} IMU samples (non-finite {}, no orientation {}, out of order {}); {} in \
+             all",
+            now.dropped() - before.dropped(),
+            now.non_finite - before.non_finite,
+            now.no_orientation - before.no_orientation,
+            now.out_of_order - before.out_of_order,
+            now.dropped()
+        );
+        self.logged = now;
+        self.last_drop_log = Instant::now();
+    }
+
+    fn finish(mut self) -> NodeStats {
+        self.flush_path();
+        if self.pipeline.counters().dropped() > self.logged.dropped() {
+            self.log_drops();
+        }
+        self.stats.counters = self.pipeline.counters();
+        self.stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topic_names_follow_namespace_and_remaps() {
+        let args = |s: &str| s.split_whitespace().map(String::from).collect::<Vec<_>>();
+        let (_, ros) = RosArgs::split(&args("--ros-args")).unwrap();
+        let n = Names::new(&ros);
+        assert_eq!(
+            (
+                n.node.as_str(),
+                n.imu.as_str(),
+                n.odom.as_str(),
+                n.tf.as_str()
+            ),
+            ("inertial_odometry", "/imu", "/odom", "/tf")
+        );
+        let (_, ros) = RosArgs::split(&args(
+            "--ros-args -r __ns:=/walker -r __node:=io -r imu:=/phone/imu -r io:path:=trail",
+        ))
+        .unwrap();
+        let n = Names::new(&ros);
+        assert_eq!(n.namespace, "/walker");
+        assert_eq!(n.imu, "/phone/imu");
+        assert_eq!(n.odom, "/walker/odom");
+        assert_eq!(n.path, "/walker/trail");
+        assert_eq!(n.tf, "/tf", "tf stays global");
+    }
+}
