@@ -11,6 +11,7 @@ use crate::bag::{Bag, BagError};
 use crate::eval::{EvalConfig, EvalError, evaluate, tum};
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
+use crate::node::environment::Environment;
 use crate::node::{self, NodeError};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
@@ -469,6 +470,7 @@ fn init_logging(level: Option<&str>) -> Result<(), CliError> {
 
 pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     init_logging(ros.log_level.as_deref())?;
+    let env = Environment::from_env().map_err(NodeError::from)?;
     let mut params = resolve_params(args.params.as_ref(), ros)?;
     if let Some(m) = &args.method {
         params.method = m.parse::<Method>()?.name().into();
@@ -483,7 +485,7 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
         let _ = stop.try_send(());
     })
     .map_err(|e| CliError::Usage(format!("cannot install the signal handler: {e}")))?;
-    node::run(&params, ros, stopped)?;
+    node::run(&params, ros, env, stopped)?;
     Ok(())
 }
 

@@ -66,45 +66,53 @@ fn odometry_in(bag: &Path) -> Vec<msgs::Odometry> {
         .collect()
 }
 
+/// What `replay BAG ARGS --out` writes on `/odom`.
+fn replayed_odometry(dir: &Path, bag: &str, args: &[&str]) -> Vec<msgs::Odometry> {
+    let out_bag = dir.join("replayed");
+    let out = out_bag.to_str().unwrap();
+    let mut all = vec!["replay", bag, "--out", out];
+    all.extend_from_slice(args);
+    common::run_ok(&all);
+    odometry_in(&out_bag)
+}
+
+/// Runs a Python peer beside the node (started with `node_args`) in `domain`, then stops the
+/// node with SIGTERM. Returns what the peer wrote, the node's log and its exit time.
+fn exchange(
+    domain: u32,
+    node_args: &[&str],
+    script: &str,
+    peer_args: &[&str],
+) -> (serde_json::Value, String, f64) {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("node.log");
+    let node = start_node(domain, &log, node_args);
+    let json = dir.path().join("peer.json");
+    let mut args = vec!["--out", json.to_str().unwrap()];
+    args.extend_from_slice(peer_args);
+    let peer = python_peer(domain, script, &args);
+    let (exit_seconds, code) = terminate(node);
+    let log = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        peer.status.success(),
+        "{script} failed:\n{}\nnode log:\n{log}",
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    assert_eq!(code, Some(0), "SIGTERM exit code; log:\n{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    (common::read_json(&json), log, exit_seconds)
+}
+
 /// The acceptance test of the node: a user's rclpy script beside `inertial_odometry run`.
 #[test]
 fn rclpy_peer_receives_what_replay_writes() {
     let dir = tempfile::tempdir().unwrap();
     let bag = common::val_bags()[0].clone();
     let bag_s = bag.to_str().unwrap();
-    let out_bag = dir.path().join("replayed");
     // The node runs one window per network call; so does this replay.
-    common::run_ok(&[
-        "replay",
-        bag_s,
-        "--batch",
-        "1",
-        "--out",
-        out_bag.to_str().unwrap(),
-    ]);
-    let expected = odometry_in(&out_bag);
-
-    let domain = 61;
-    let log = dir.path().join("node.log");
-    let node = start_node(domain, &log, &[]);
-    let json = dir.path().join("peer.json");
-    let peer = python_peer(
-        domain,
-        "ros_peer.py",
-        &["--bag", bag_s, "--out", json.to_str().unwrap()],
-    );
-    let (exit_seconds, code) = terminate(node);
-    let log = std::fs::read_to_string(&log).unwrap();
-    assert!(
-        peer.status.success(),
-        "peer failed:\n{}\nnode log:\n{log}",
-        String::from_utf8_lossy(&peer.stderr)
-    );
-    assert_eq!(code, Some(0), "SIGTERM exit code; log:\n{log}");
+    let expected = replayed_odometry(dir.path(), bag_s, &["--batch", "1"]);
+    let (seen, log, exit_seconds) = exchange(61, &[], "ros_peer.py", &["--bag", bag_s]);
     assert!(exit_seconds < 2.0, "exit took {exit_seconds:.2} s");
-    assert!(!log.contains("panicked"), "{log}");
-
-    let seen = common::read_json(&json);
     let odom = seen["odom"].as_array().unwrap();
     let played = seen["played_seconds"].as_f64().unwrap();
     assert!(
@@ -161,4 +169,115 @@ fn rclpy_peer_receives_what_replay_writes() {
         rejected.contains("read-only"),
         "set_parameters: {rejected:?}"
     );
+}
+
+/// A plain Cyclone DDS application (no ROS libraries) exchanges with the node: its IMU in, our
+/// odometry out, equal to what replay computes from the same samples.
+#[test]
+fn cyclone_dds_peer_exchanges_imu_and_odometry() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = common::val_bags()[2].clone();
+    let bag_s = bag.to_str().unwrap();
+    let expected = replayed_odometry(dir.path(), bag_s, &["--method", "pdr"]);
+    let (seen, _, _) = exchange(
+        62,
+        &["--method", "pdr"],
+        "cyclone_peer.py",
+        &["--bag", bag_s, "--seconds", "5"],
+    );
+    let odom = seen["odom"].as_array().unwrap();
+    // 5 s of IMU: the first window completes at 1 s, then one output per 50 ms.
+    assert!((79..=81).contains(&odom.len()), "{} outputs", odom.len());
+    // The pipeline is causal: the first outputs of the whole bag are these.
+    for (got, want) in odom.iter().zip(&expected) {
+        assert_eq!(got["stamp"].as_i64().unwrap(), want.header.stamp.to_nanos());
+        assert!((got["x"].as_f64().unwrap() - want.pose.pose.position.x).abs() < 1e-6);
+        assert!((got["y"].as_f64().unwrap() - want.pose.pose.position.y).abs() < 1e-6);
+        assert_eq!(got["child"], "base_link");
+        assert!(got["twist_var"].as_f64().unwrap() > 0.0);
+    }
+}
+
+fn run_node_briefly(
+    domain: u32,
+    args: &[&str],
+    env: &[(&str, &str)],
+    wait: f64,
+) -> (Option<i32>, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("node.log");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"));
+    cmd.arg("run")
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env_remove("RUST_LOG")
+        .stderr(std::fs::File::create(&log).unwrap());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut node = cmd.spawn().unwrap();
+    let t = Instant::now();
+    while t.elapsed().as_secs_f64() < wait {
+        if node.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let code = match node.try_wait().unwrap() {
+        Some(status) => status.code(),
+        None => terminate(node).1,
+    };
+    (code, std::fs::read_to_string(&log).unwrap())
+}
+
+/// Start-up mistakes are one clear line and exit 1, before anything joins the network; a node
+/// left without IMU says so, repeatedly, and still stops cleanly.
+#[test]
+fn bad_configuration_fails_clearly_and_silence_is_reported() {
+    // (arguments, environment, expected message)
+    type Case<'a> = (&'a [&'a str], &'a [(&'a str, &'a str)], &'a str);
+    let cases: [Case; 4] = [
+        (
+            &[],
+            &[("ROS_DOMAIN_ID", "500")],
+            "ROS_DOMAIN_ID=`500`: must be an integer from 0 to 232",
+        ),
+        (
+            &[],
+            &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "WIDE")],
+            "ROS_AUTOMATIC_DISCOVERY_RANGE=`WIDE`",
+        ),
+        (
+            &["--ros-args", "-p", "pipeline.strid:=3"],
+            &[],
+            "unknown field `strid`",
+        ),
+        (
+            &["--ros-args", "-p", "weights.ronin_resnet:=/nowhere/w.bpk"],
+            &[],
+            "/nowhere/w.bpk: weights file not found",
+        ),
+    ];
+    for (args, env, message) in cases {
+        let (code, log) = run_node_briefly(63, args, env, 20.0);
+        assert_eq!(code, Some(1), "{args:?} {env:?}: {log}");
+        assert!(log.contains(message), "{args:?} {env:?}: {log}");
+        assert!(!log.contains("panicked"), "{log}");
+    }
+    let (code, log) = run_node_briefly(
+        64,
+        &[
+            "--method",
+            "zero",
+            "--ros-args",
+            "-p",
+            "node.no_imu_warning_period:=1.0",
+        ],
+        &[],
+        3.5,
+    );
+    assert_eq!(code, Some(0), "{log}");
+    let warnings = log.matches("no IMU message on /imu").count();
+    assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
 }

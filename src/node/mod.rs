@@ -176,16 +176,21 @@ const DROP_LOG_PERIOD: Duration = Duration::from_secs(1);
 /// Without IMU for this long, the path is flushed so subscribers see the trajectory's end.
 const IDLE_FLUSH: Duration = Duration::from_secs(1);
 
-/// Runs the node until `stop` receives (or closes). The velocity source is built first, so a
-/// missing weights file fails before anything joins the network.
-pub fn run(params: &Params, ros: &RosArgs, stop: Receiver<()>) -> Result<NodeStats, NodeError> {
+/// Runs the node in `env` (usually [`Environment::from_env`]) until `stop` receives (or
+/// closes). The velocity source is built first, so a missing weights file fails before anything
+/// joins the network.
+pub fn run(
+    params: &Params,
+    ros: &RosArgs,
+    env: Environment,
+    stop: Receiver<()>,
+) -> Result<NodeStats, NodeError> {
     let method = params.method().map_err(NodeError::Output)?;
     let source = method.build(params)?;
     let outputs =
         Outputs::new(&params.output, source.measured_rmse()).map_err(NodeError::Output)?;
     let pipeline = Pipeline::new(&params.pipeline, source);
 
-    let env = Environment::from_env()?;
     if env.range == DiscoveryRange::Off {
         warn!(
             "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: RustDDS cannot disable discovery; running on \
