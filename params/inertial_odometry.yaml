@@ -30,6 +30,6 @@ inertial_odometry:
       ronin_resnet: params/ronin-resnet.bpk
       res2net_cbam: params/res2net-cbam.bpk
     node:
-      imu_queue_depth: 50   # best-effort /imu subscription (sensor-data QoS)
+      imu_queue_depth: 200  # best-effort /imu subscription: 1 s at 200 Hz before a stall drops samples
       odom_queue_depth: 100 # reliable /odom publisher
       no_imu_warning_period: 5.0  # s of wall time without IMU before (repeated) warnings

@@ -4,7 +4,7 @@ mod common;
 
 use inertial_odometry::bag::Bag;
 use inertial_odometry::eval::{EvalConfig, evaluate};
-use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage};
+use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage, TfMessage};
 use inertial_odometry::params::Params;
 use inertial_odometry::replay::{OutputOptions, Topics, replay};
 use inertial_odometry::velocity::Method;
@@ -265,4 +265,55 @@ fn ros_args_parameters_apply_to_replay() {
         (twenty as i64 - (ten as i64 + 1) / 2).abs() <= 1,
         "{ten} vs {twenty}"
     );
+}
+
+/// With `output.publish_tf`, the odom -> base_link transform travels beside each odometry
+/// message (the node publishes the same on `/tf`).
+#[test]
+fn tf_is_written_beside_odometry_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tf");
+    let bag = common::val_bags()[2].to_str().unwrap().to_string();
+    common::run_ok(&[
+        "replay",
+        &bag,
+        "--method",
+        "pdr",
+        "--out",
+        out.to_str().unwrap(),
+        "--ros-args",
+        "-p",
+        "output.publish_tf:=true",
+    ]);
+    let written = Bag::open(&out).unwrap();
+    let (mut odoms, mut tfs) = (Vec::new(), Vec::new());
+    for m in written.messages() {
+        let m = m.unwrap();
+        match m.topic() {
+            "/odom" => odoms.push(Odometry::from_cdr(&m.data).unwrap()),
+            "/tf" => tfs.push(TfMessage::from_cdr(&m.data).unwrap()),
+            _ => {}
+        }
+    }
+    assert!(odoms.len() > 2300);
+    assert_eq!(odoms.len(), tfs.len());
+    for (o, tf) in odoms.iter().zip(&tfs) {
+        let t = &tf.transforms[0];
+        assert_eq!(t.header, o.header);
+        assert_eq!(t.child_frame_id, o.child_frame_id);
+        assert_eq!(t.transform.translation.x, o.pose.pose.position.x);
+        assert_eq!(t.transform.translation.y, o.pose.pose.position.y);
+        assert_eq!(t.transform.rotation, o.pose.pose.orientation);
+    }
+    // Off by default: no /tf topic at all.
+    let plain = dir.path().join("plain");
+    common::run_ok(&[
+        "replay",
+        &bag,
+        "--method",
+        "pdr",
+        "--out",
+        plain.to_str().unwrap(),
+    ]);
+    assert_eq!(common::topic_count(&plain, "/tf"), None);
 }

@@ -45,7 +45,7 @@ pub struct NodeConfig {
 impl Default for NodeConfig {
     fn default() -> Self {
         NodeConfig {
-            imu_queue_depth: 50,
+            imu_queue_depth: 200,
             odom_queue_depth: 100,
             no_imu_warning_period: 5.0,
         }
