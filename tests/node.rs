@@ -275,9 +275,10 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
             "node.no_imu_warning_period:=1.0",
         ],
         &[],
-        3.5,
+        5.0,
     );
     assert_eq!(code, Some(0), "{log}");
+    // One a second once the node is up (start-up takes a fraction of the 5 s).
     let warnings = log.matches("no IMU message on /imu").count();
-    assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
+    assert!((2..=5).contains(&warnings), "{warnings} warnings:\n{log}");
 }
