@@ -282,3 +282,33 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
     let warnings = log.matches("no IMU message on /imu").count();
     assert!((2..=5).contains(&warnings), "{warnings} warnings:\n{log}");
 }
+
+/// Payloads that do not decode as sensor_msgs/Imu (a broken driver) are skipped and counted in
+/// a throttled log line; the good samples around them still make odometry.
+#[test]
+fn undecodable_imu_messages_are_skipped_and_counted() {
+    let bag = common::val_bags()[2].clone();
+    let (seen, log, _) = exchange(
+        65,
+        &["--method", "pdr"],
+        "ros_peer.py",
+        &[
+            "--bag",
+            bag.to_str().unwrap(),
+            "--seconds",
+            "5",
+            "--garbage-every",
+            "25",
+        ],
+    );
+    let odom = seen["odom"].as_array().unwrap().len();
+    assert!((79..=81).contains(&odom), "{odom} outputs\n{log}");
+    assert!(log.contains("unreadable message(s) skipped"), "{log}");
+    let lines = log.matches("unreadable message(s) skipped").count();
+    assert!(lines <= 7, "throttled to about one line a second: {lines}");
+    // 5 s at ~94 Hz, one bad payload per 25 good ones.
+    assert!(
+        log.contains("(19 unreadable)") || log.contains("(20 unreadable)"),
+        "{log}"
+    );
+}

@@ -76,6 +76,8 @@ pub struct NodeStats {
     pub odometry_published: u64,
     pub paths_published: u64,
     pub publish_errors: u64,
+    /// IMU messages DDS delivered that did not decode as sensor_msgs/Imu.
+    pub unreadable: u64,
     /// IMU message taken -> the odometry it completed published.
     pub latency: Latency,
 }
@@ -285,6 +287,8 @@ pub fn run(
         estimates: Vec::new(),
         logged: Counters::default(),
         last_drop_log: Instant::now(),
+        unreadable_logged: 0,
+        last_unreadable_log: None,
     };
     let warn_period = Duration::from_secs_f64(node_config.no_imu_warning_period);
     let mut last_imu = Instant::now();
@@ -309,7 +313,7 @@ pub fn run(
             .await;
             match event {
                 Event::Stop => break,
-                Event::Imu(Err(e)) => warn!("{}: unreadable message: {e:?}", names.imu),
+                Event::Imu(Err(e)) => driver.unreadable(&names.imu, &e),
                 Event::Imu(Ok((msg, _))) => {
                     last_imu = Instant::now();
                     driver.imu(&msg, last_imu);
@@ -332,8 +336,10 @@ pub fn run(
     });
     let stats = driver.finish();
     info!(
-        "stopping: {} IMU messages, {} odometry, {} paths, {} publish errors; latency {}",
+        "stopping: {} IMU messages ({} unreadable), {} odometry, {} paths, {} publish errors; \
+         latency {}",
         stats.imu_messages,
+        stats.unreadable,
         stats.odometry_published,
         stats.paths_published,
         stats.publish_errors,
@@ -356,6 +362,9 @@ struct Driver {
     /// Counters as of the last drop log line.
     logged: Counters,
     last_drop_log: Instant,
+    /// Unreadable messages as of the last line about them.
+    unreadable_logged: u64,
+    last_unreadable_log: Option<Instant>,
 }
 
 impl Driver {
@@ -386,6 +395,23 @@ impl Driver {
             && self.last_drop_log.elapsed() >= DROP_LOG_PERIOD
         {
             self.log_drops();
+        }
+    }
+
+    /// Counts a message that did not decode; logs at most once per [`DROP_LOG_PERIOD`].
+    fn unreadable(&mut self, topic: &str, e: &ros2_client::ReadError) {
+        self.stats.unreadable += 1;
+        if self
+            .last_unreadable_log
+            .is_none_or(|t| t.elapsed() >= DROP_LOG_PERIOD)
+        {
+            warn!(
+                "{topic}: {} unreadable message(s) skipped ({} in all), latest: {e:?}",
+                self.stats.unreadable - self.unreadable_logged,
+                self.stats.unreadable
+            );
+            self.unreadable_logged = self.stats.unreadable;
+            self.last_unreadable_log = Some(Instant::now());
         }
     }
 

@@ -57,6 +57,9 @@ def main():
     ap.add_argument("--node", default="/inertial_odometry")
     ap.add_argument("--seconds", type=float, default=None, help="play only this much")
     ap.add_argument("--timeout", type=float, default=30.0, help="to find the node")
+    ap.add_argument(
+        "--garbage-every", type=int, default=0, help="also send a truncated payload every N messages"
+    )
     args = ap.parse_args()
 
     with AnyReader([__import__("pathlib").Path(args.bag)]) as reader:
@@ -114,12 +117,14 @@ def main():
 
     start, first = time.perf_counter(), messages[0][0]
     late = 0.0
-    for t, raw in messages:
+    for i, (t, raw) in enumerate(messages):
         target = start + (t - first) * 1e-9
         while (now := time.perf_counter()) < target:
             rclpy.spin_once(node, timeout_sec=min(target - now, 0.005))
         late = max(late, time.perf_counter() - target)
         imu_pub.publish(raw)
+        if args.garbage_every and i % args.garbage_every == 0:
+            imu_pub.publish(raw[:40])
     played = time.perf_counter() - start
 
     # The node flushes its path after 1 s without IMU; wait for the stream to dry up.
