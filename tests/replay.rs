@@ -272,19 +272,22 @@ fn ros_args_parameters_apply_to_replay() {
 #[test]
 fn tf_is_written_beside_odometry_when_asked() {
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("tf");
     let bag = common::val_bags()[2].to_str().unwrap().to_string();
-    common::run_ok(&[
-        "replay",
-        &bag,
-        "--method",
-        "pdr",
-        "--out",
-        out.to_str().unwrap(),
-        "--ros-args",
-        "-p",
-        "output.publish_tf:=true",
-    ]);
+    let replay_to = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "replay",
+            &bag,
+            "--method",
+            "pdr",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        common::run_ok(&args);
+        out
+    };
+    let out = replay_to("tf", &["--ros-args", "-p", "output.publish_tf:=true"]);
     let written = Bag::open(&out).unwrap();
     let (mut odoms, mut tfs) = (Vec::new(), Vec::new());
     for m in written.messages() {
@@ -306,14 +309,6 @@ fn tf_is_written_beside_odometry_when_asked() {
         assert_eq!(t.transform.rotation, o.pose.pose.orientation);
     }
     // Off by default: no /tf topic at all.
-    let plain = dir.path().join("plain");
-    common::run_ok(&[
-        "replay",
-        &bag,
-        "--method",
-        "pdr",
-        "--out",
-        plain.to_str().unwrap(),
-    ]);
+    let plain = replay_to("plain", &[]);
     assert_eq!(common::topic_count(&plain, "/tf"), None);
 }
