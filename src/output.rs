@@ -90,19 +90,25 @@ fn pose(e: &Estimate) -> msgs::Pose {
 /// velocity RMSE spread over the two horizontal components. The same variance on every axis
 /// keeps it unchanged by the rotation into the body frame (vertical velocity is taken as zero,
 /// which holds for walking about as well as the horizontal estimate does).
-pub fn velocity_std(config: &OutputConfig, measured_rmse: Option<f64>) -> Result<f64, String> {
+pub fn velocity_std(
+    config: &OutputConfig,
+    measured_rmse: Option<f64>,
+) -> Result<f64, NoMeasuredError> {
     if config.velocity_std > 0.0 {
         return Ok(config.velocity_std);
     }
     match measured_rmse {
         Some(rmse) if rmse > 0.0 => Ok(rmse * std::f64::consts::FRAC_1_SQRT_2),
-        _ => Err(
-            "output.velocity_std is 0 (use the measured error) but the velocity source \
-                  carries no measured error: set output.velocity_std"
-                .into(),
-        ),
+        _ => Err(NoMeasuredError),
     }
 }
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "output.velocity_std is 0 (use the measured error) but the velocity source carries no \
+     measured error: set output.velocity_std"
+)]
+pub struct NoMeasuredError;
 
 /// `velocity_std` is the resolved one (see [`velocity_std`]).
 pub fn odometry(e: &Estimate, config: &OutputConfig, velocity_std: f64) -> msgs::Odometry {
@@ -185,7 +191,7 @@ pub struct Outputs {
 
 impl Outputs {
     /// `measured_rmse`: the velocity source's measured error, used when `velocity_std` is 0.
-    pub fn new(config: &OutputConfig, measured_rmse: Option<f64>) -> Result<Self, String> {
+    pub fn new(config: &OutputConfig, measured_rmse: Option<f64>) -> Result<Self, NoMeasuredError> {
         Ok(Outputs {
             config: config.clone(),
             velocity_std: velocity_std(config, measured_rmse)?,
@@ -340,6 +346,7 @@ mod tests {
         assert!(
             velocity_std(&config, None)
                 .unwrap_err()
+                .to_string()
                 .contains("set output.velocity_std")
         );
         config.velocity_std = 0.3;

@@ -14,7 +14,7 @@ use crate::eval::{GroundTruth, GtPose};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
-use crate::output::Outputs;
+use crate::output::{NoMeasuredError, Outputs};
 use crate::params::Params;
 use crate::pipeline::{Counters, Estimate, Pipeline};
 use crate::velocity::Method;
@@ -46,8 +46,8 @@ pub enum ReplayError {
     Bag(#[from] BagError),
     #[error(transparent)]
     Weights(#[from] WeightsError),
-    #[error("{0}")]
-    Output(String),
+    #[error(transparent)]
+    Output(#[from] NoMeasuredError),
 }
 
 /// Where and how to write the output bag.
@@ -406,8 +406,7 @@ pub fn replay(
     // The output bag carries the first method, with that method's covariance.
     let out = match (output, sources.first()) {
         (Some(o), Some(source)) => {
-            let outputs = Outputs::new(&params.output, source.measured_rmse())
-                .map_err(ReplayError::Output)?;
+            let outputs = Outputs::new(&params.output, source.measured_rmse())?;
             Some(OutputBag::create(o, outputs, &topics.ground_truth)?)
         }
         _ => None,

@@ -11,16 +11,24 @@ use std::time::{Duration, Instant};
 use inertial_odometry::bag::Bag;
 use inertial_odometry::msgs::{self, RosMessage};
 
-/// Starts `inertial_odometry run` on loopback in `domain`, logging to `log`.
-fn start_node(domain: u32, log: &Path, args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_inertial_odometry"))
-        .arg("run")
+/// `inertial_odometry run ARGS` on loopback in `domain`, logging to `log`; `env` may override.
+fn node_command(domain: u32, log: &Path, args: &[&str], env: &[(&str, &str)]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"));
+    cmd.arg("run")
         .args(args)
         .env("ROS_DOMAIN_ID", domain.to_string())
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         .env_remove("RUST_LOG")
         .stdout(Stdio::null())
-        .stderr(std::fs::File::create(log).unwrap())
+        .stderr(std::fs::File::create(log).unwrap());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd
+}
+
+fn start_node(domain: u32, log: &Path, args: &[&str]) -> Child {
+    node_command(domain, log, args, &[])
         .spawn()
         .expect("start the node")
 }
@@ -206,17 +214,7 @@ fn run_node_briefly(
 ) -> (Option<i32>, String) {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("node.log");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"));
-    cmd.arg("run")
-        .args(args)
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        .env_remove("RUST_LOG")
-        .stderr(std::fs::File::create(&log).unwrap());
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    let mut node = cmd.spawn().unwrap();
+    let mut node = node_command(domain, &log, args, env).spawn().unwrap();
     let t = Instant::now();
     while t.elapsed().as_secs_f64() < wait {
         if node.try_wait().unwrap().is_some() {

@@ -23,7 +23,7 @@ use smol::stream::StreamExt;
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
-use crate::output::Outputs;
+use crate::output::{NoMeasuredError, Outputs};
 use crate::params::{DEFAULT_NODE_NAME, Params};
 use crate::pipeline::{Counters, Estimate, Outcome, Pipeline};
 use crate::ros_args::RosArgs;
@@ -65,7 +65,9 @@ pub enum NodeError {
     #[error(transparent)]
     Weights(#[from] WeightsError),
     #[error("{0}")]
-    Output(String),
+    Method(String),
+    #[error(transparent)]
+    Output(#[from] NoMeasuredError),
 }
 
 /// What a run did, logged at shutdown (and read by the latency benchmark).
@@ -187,10 +189,9 @@ pub fn run(
     env: Environment,
     stop: Receiver<()>,
 ) -> Result<NodeStats, NodeError> {
-    let method = params.method().map_err(NodeError::Output)?;
+    let method = params.method().map_err(NodeError::Method)?;
     let source = method.build(params)?;
-    let outputs =
-        Outputs::new(&params.output, source.measured_rmse()).map_err(NodeError::Output)?;
+    let outputs = Outputs::new(&params.output, source.measured_rmse())?;
     let pipeline = Pipeline::new(&params.pipeline, source);
 
     if env.range == DiscoveryRange::Off {
