@@ -17,6 +17,9 @@ use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
 use crate::report::{self, Row};
 use crate::ros_args::RosArgs;
+use crate::sim::carry::{CarryMode, UnknownCarryMode};
+use crate::sim::walker::WalkerConfig;
+use crate::sim::{SimConfig, SimError};
 use crate::train::{TrainConfig, TrainError, train};
 use crate::velocity::{Method, UnknownMethod};
 
@@ -43,6 +46,35 @@ pub enum Command {
     Eval(EvalArgs),
     /// Train a velocity network on bags with ground truth (checkpoints every epoch; resumable).
     Train(TrainArgs),
+    /// Write a synthetic recording: a pedestrian carrying a phone, its IMU and true pose.
+    Simulate(SimulateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Output bag: a rosbag2 directory, or a bare MCAP file if it ends in .mcap.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace the output bag if it exists.
+    #[arg(long)]
+    pub overwrite: bool,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Length of the recording, s.
+    #[arg(long, default_value_t = 120.0)]
+    pub duration: f64,
+    /// IMU sample rate, Hz.
+    #[arg(long, default_value_t = 200.0)]
+    pub rate: f64,
+    /// texting, phoning, ar, swinging, front-pocket or back-pocket.
+    #[arg(long, default_value = "texting")]
+    pub carry: String,
+    /// Slowest walking speed, m/s (a speed is drawn per leg of the route; default 0.5).
+    #[arg(long)]
+    pub speed_min: Option<f64>,
+    /// Fastest walking speed, m/s (default 1.2).
+    #[arg(long)]
+    pub speed_max: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -162,6 +194,10 @@ pub enum CliError {
     Node(#[from] NodeError),
     #[error(transparent)]
     Method(#[from] UnknownMethod),
+    #[error(transparent)]
+    Carry(#[from] UnknownCarryMode),
+    #[error(transparent)]
+    Sim(#[from] SimError),
     #[error("{bag}: {source}")]
     Eval { bag: String, source: EvalError },
     #[error("{path}: {source}")]
@@ -439,6 +475,7 @@ pub fn run(cli: &Cli, ros: &RosArgs) -> Result<(), CliError> {
         Command::Replay(a) => run_replay(a, ros),
         Command::Eval(a) => run_eval(a, ros),
         Command::Train(a) => run_train(a),
+        Command::Simulate(a) => run_simulate(a),
     }
 }
 
@@ -580,6 +617,33 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         args.out
             .join(format!("{}.bpk", config.architecture.name()))
             .display()
+    );
+    Ok(())
+}
+
+pub fn run_simulate(args: &SimulateArgs) -> Result<(), CliError> {
+    let walker = WalkerConfig::default();
+    let config = SimConfig {
+        seed: args.seed,
+        duration: args.duration,
+        imu_rate: args.rate,
+        carry: args.carry.parse::<CarryMode>()?,
+        walker: WalkerConfig {
+            speed_min: args.speed_min.unwrap_or(walker.speed_min),
+            speed_max: args.speed_max.unwrap_or(walker.speed_max),
+            ..walker
+        },
+        ..SimConfig::default()
+    };
+    let (path, summary) = crate::sim::write_bag(&config, &args.out, args.overwrite)?;
+    eprintln!(
+        "wrote {}: {} IMU and {} ground-truth messages over {:.1} s, {:.1} m walked ({})",
+        path.display(),
+        summary.imu_messages,
+        summary.ground_truth_messages,
+        config.duration,
+        summary.distance,
+        config.carry
     );
     Ok(())
 }

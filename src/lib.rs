@@ -21,6 +21,8 @@ pub mod pipeline;
 pub mod replay;
 pub mod report;
 pub mod resample;
+pub mod rng;
 pub mod ros_args;
+pub mod sim;
 pub mod train;
 pub mod velocity;

@@ -206,6 +206,15 @@ pub struct Header {
     pub frame_id: String,
 }
 
+impl Header {
+    pub fn new(stamp_ns: i64, frame_id: &str) -> Self {
+        Header {
+            stamp: Time::from_nanos(stamp_ns),
+            frame_id: frame_id.to_string(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Vector3 {
     pub x: f64,
@@ -236,6 +245,37 @@ impl Default for Quaternion {
             y: 0.0,
             z: 0.0,
             w: 1.0,
+        }
+    }
+}
+
+impl From<&nalgebra::UnitQuaternion<f64>> for Quaternion {
+    fn from(q: &nalgebra::UnitQuaternion<f64>) -> Self {
+        Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }
+    }
+}
+
+impl From<&nalgebra::Vector3<f64>> for Vector3 {
+    fn from(v: &nalgebra::Vector3<f64>) -> Self {
+        Vector3 {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }
+    }
+}
+
+impl From<&nalgebra::Vector3<f64>> for Point {
+    fn from(v: &nalgebra::Vector3<f64>) -> Self {
+        Point {
+            x: v.x,
+            y: v.y,
+            z: v.z,
         }
     }
 }

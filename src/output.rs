@@ -5,7 +5,7 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::msgs;
@@ -59,22 +59,6 @@ fn diagonal(d: [f64; 6]) -> [f64; 36] {
     m
 }
 
-fn quaternion(q: &UnitQuaternion<f64>) -> msgs::Quaternion {
-    msgs::Quaternion {
-        x: q.i,
-        y: q.j,
-        z: q.k,
-        w: q.w,
-    }
-}
-
-fn header(stamp_ns: i64, frame: &str) -> msgs::Header {
-    msgs::Header {
-        stamp: msgs::Time::from_nanos(stamp_ns),
-        frame_id: frame.to_string(),
-    }
-}
-
 fn pose(e: &Estimate) -> msgs::Pose {
     msgs::Pose {
         position: msgs::Point {
@@ -82,7 +66,7 @@ fn pose(e: &Estimate) -> msgs::Pose {
             y: e.position.y,
             z: 0.0,
         },
-        orientation: quaternion(&e.orientation),
+        orientation: msgs::Quaternion::from(&e.orientation),
     }
 }
 
@@ -117,7 +101,7 @@ pub fn odometry(e: &Estimate, config: &OutputConfig, velocity_std: f64) -> msgs:
     let [roll, pitch, yaw] = config.orientation_variance;
     let v_var = velocity_std * velocity_std;
     msgs::Odometry {
-        header: header(e.stamp_ns, &config.odom_frame),
+        header: msgs::Header::new(e.stamp_ns, &config.odom_frame),
         child_frame_id: config.base_frame.clone(),
         pose: msgs::PoseWithCovariance {
             pose: pose(e),
@@ -156,7 +140,7 @@ pub fn transform(e: &Estimate, config: &OutputConfig) -> msgs::TfMessage {
     let p = pose(e);
     msgs::TfMessage {
         transforms: vec![msgs::TransformStamped {
-            header: header(e.stamp_ns, &config.odom_frame),
+            header: msgs::Header::new(e.stamp_ns, &config.odom_frame),
             child_frame_id: config.base_frame.clone(),
             transform: msgs::Transform {
                 translation: msgs::Vector3 {
@@ -246,7 +230,7 @@ impl PathBuilder {
     /// Adds the estimate's pose; returns the path when one is due.
     pub fn push(&mut self, e: &Estimate) -> Option<msgs::Path> {
         self.poses.push_back(msgs::PoseStamped {
-            header: header(e.stamp_ns, &self.frame),
+            header: msgs::Header::new(e.stamp_ns, &self.frame),
             pose: pose(e),
         });
         if self.poses.len() > self.max_poses {
@@ -289,7 +273,7 @@ impl PathBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Vector2;
+    use nalgebra::{UnitQuaternion, Vector2};
     use std::f64::consts::FRAC_PI_2;
 
     fn estimate(stamp_ns: i64, yaw: f64) -> Estimate {

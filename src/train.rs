@@ -23,6 +23,7 @@ use crate::nets::weights::{self, Architecture, VelocityError, WeightsError, Weig
 use crate::nets::{VelocityNet, inference_device, training_device};
 use crate::pipeline::PipelineConfig;
 use crate::replay::Topics;
+use crate::rng::Rng;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -56,36 +57,6 @@ pub enum TrainError {
     NoData(PathBuf),
     #[error("{0}")]
     Config(String),
-}
-
-/// SplitMix64: small, fast and stable across versions, so runs replay exactly.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// A stream for one (seed, epoch, batch) triple.
-    pub fn new(seed: u64, epoch: u64, batch: u64) -> Self {
-        let mut r = Rng(seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        r.0 ^= r.next_u64() ^ batch.wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        r
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.unit() * n as f64) as usize
-    }
 }
 
 /// One training example: a window, jittered and rotated.
