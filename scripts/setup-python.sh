@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Creates .venv with the Python peers the tests use (evo, rosbags, mcap-ros2-support, rclpy on
-# Fast DDS, Cyclone DDS).
+# Fast DDS, Cyclone DDS, h5py).
 # Idempotent: re-running only installs what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,4 +13,4 @@ if [ ! -f "$stamp" ] || ! cmp -s tests/python/requirements.txt "$stamp"; then
   .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
   cp tests/python/requirements.txt "$stamp"
 fi
-.venv/bin/python -c "import evo, rosbags, mcap_ros2, rclpy, cyclonedds" && echo "python peers ready in .venv"
+.venv/bin/python -c "import evo, rosbags, mcap_ros2, rclpy, cyclonedds, h5py" && echo "python peers ready in .venv"

@@ -9,11 +9,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::bag::{Bag, BagError};
 use crate::eval::{EvalConfig, EvalError, evaluate, tum};
+use crate::import::{self, ImportError, Recording};
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
 use crate::node::environment::Environment;
 use crate::node::{self, NodeError};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
+use crate::plot::{self, PlotError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
 use crate::report::{self, Row};
 use crate::ros_args::RosArgs;
@@ -48,6 +50,29 @@ pub enum Command {
     Train(TrainArgs),
     /// Write a synthetic recording: a pedestrian carrying a phone, its IMU and true pose.
     Simulate(SimulateArgs),
+    /// Convert a public dataset's sequence (RoNIN, OxIOD) into a bag `replay` and `eval` run on.
+    Import(ImportArgs),
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Dataset {
+    /// A RoNIN sequence folder (data.hdf5 + info.json): one bag.
+    Ronin,
+    /// An OxIOD data folder (syn/imuN.csv + syn/viN.csv): one bag per N, OUT/seqN.
+    Oxiod,
+}
+
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    pub dataset: Dataset,
+    /// The dataset folder.
+    pub dir: PathBuf,
+    /// Output bag (RoNIN) or directory of bags (OxIOD).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace output bags that exist.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 #[derive(Debug, Args)]
@@ -147,6 +172,10 @@ pub struct Common {
     /// Write aligned TUM trajectories (`BAG.METHOD.tum`, `BAG.gt.tum`) into this directory.
     #[arg(long)]
     pub tum: Option<PathBuf>,
+    /// Draw SVG plots into this directory: `BAG.trajectory.svg` per bag (every method over the
+    /// ground truth) and `boxplots.svg` (ATE and RTE per method).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Windows per network call (overrides `pipeline.batch`, which the live node keeps at 1).
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
@@ -198,6 +227,10 @@ pub enum CliError {
     Carry(#[from] UnknownCarryMode),
     #[error(transparent)]
     Sim(#[from] SimError),
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    #[error(transparent)]
+    Import(#[from] ImportError),
     #[error("{bag}: {source}")]
     Eval { bag: String, source: EvalError },
     #[error("{path}: {source}")]
@@ -263,32 +296,32 @@ fn parse_methods(list: &str) -> Result<Vec<Method>, CliError> {
 }
 
 fn write_file(path: &Path, text: &str) -> Result<(), CliError> {
-    let io = |source| CliError::Io {
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        create_dir(dir)?;
+    }
+    std::fs::write(path, text).map_err(|source| CliError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
-    }
-    std::fs::write(path, text).map_err(io)
+    })
 }
 
-/// Scores a replay's runs; writes TUM files when asked.
+/// Scores a replay's runs; writes TUM files and the trajectory plot when asked.
 fn score(
     result: &ReplayResult,
     config: &EvalConfig,
-    tum_dir: Option<&Path>,
+    common: &Common,
 ) -> Result<Vec<Row>, CliError> {
     let Some(gt) = &result.ground_truth else {
         return Ok(Vec::new());
     };
     let mut rows = Vec::new();
+    let mut runs = Vec::new();
     for (method, estimates) in &result.runs {
         let e = evaluate(estimates, gt, config).map_err(|source| CliError::Eval {
             bag: result.bag.clone(),
             source,
         })?;
-        if let Some(dir) = tum_dir {
+        if let Some(dir) = &common.tum {
             let stem = dir.join(&result.bag);
             write_file(
                 &stem.with_extension(format!("{method}.tum")),
@@ -301,8 +334,24 @@ fn score(
             method: method.to_string(),
             metrics: e.metrics,
         });
+        runs.push(plot::Run {
+            method: method.to_string(),
+            frames: e.frames,
+        });
+    }
+    if let Some(dir) = &common.plot {
+        let path = dir.join(format!("{}.trajectory.svg", result.bag));
+        create_dir(dir)?;
+        plot::trajectories(&result.bag, &runs, &path)?;
     }
     Ok(rows)
+}
+
+fn create_dir(dir: &Path) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|source| CliError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })
 }
 
 fn summary_line(r: &ReplayResult) -> String {
@@ -336,6 +385,11 @@ fn emit(rows: &[Row], config: &EvalConfig, common: &Common) -> Result<(), CliErr
             .unwrap_or_else(|_| "{}".into());
         write_file(path, &text)?;
         eprintln!("wrote {}", path.display());
+    }
+    if let Some(dir) = &common.plot {
+        create_dir(dir)?;
+        plot::box_plots(rows, &dir.join("boxplots.svg"))?;
+        eprintln!("wrote plots into {}", dir.display());
     }
     Ok(())
 }
@@ -372,7 +426,7 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
             result.bag, args.common.gt_topic
         );
     }
-    let rows = score(&result, &config, args.common.tum.as_deref())?;
+    let rows = score(&result, &config, &args.common)?;
     if !rows.is_empty() {
         emit(&rows, &config, &args.common)?;
     }
@@ -459,7 +513,7 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
                 r.bag, topics.ground_truth
             )));
         }
-        rows.extend(score(&r, &config, args.common.tum.as_deref())?);
+        rows.extend(score(&r, &config, &args.common)?);
     }
     emit(&rows, &config, &args.common)?;
     if incomplete > 0 {
@@ -476,6 +530,7 @@ pub fn run(cli: &Cli, ros: &RosArgs) -> Result<(), CliError> {
         Command::Eval(a) => run_eval(a, ros),
         Command::Train(a) => run_train(a),
         Command::Simulate(a) => run_simulate(a),
+        Command::Import(a) => run_import(a),
     }
 }
 
@@ -646,4 +701,36 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), CliError> {
         config.carry
     );
     Ok(())
+}
+
+fn import_one(recording: &Recording, out: &Path, overwrite: bool) -> Result<(), CliError> {
+    let path = import::write_bag(recording, out, overwrite)?;
+    let span = match (recording.imu.first(), recording.imu.last()) {
+        (Some(a), Some(b)) => (b.stamp_ns - a.stamp_ns) as f64 * 1e-9,
+        _ => 0.0,
+    };
+    eprintln!(
+        "wrote {}: {} IMU and {} ground-truth messages over {span:.1} s",
+        path.display(),
+        recording.imu.len(),
+        recording.ground_truth.len()
+    );
+    Ok(())
+}
+
+pub fn run_import(args: &ImportArgs) -> Result<(), CliError> {
+    match args.dataset {
+        Dataset::Ronin => import_one(&import::ronin::read(&args.dir)?, &args.out, args.overwrite),
+        Dataset::Oxiod => {
+            for (n, imu, vi) in import::oxiod::sequences(&args.dir)? {
+                let recording = import::oxiod::read(&imu, &vi)?;
+                import_one(
+                    &recording,
+                    &args.out.join(format!("seq{n}")),
+                    args.overwrite,
+                )?;
+            }
+            Ok(())
+        }
+    }
 }

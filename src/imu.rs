@@ -5,6 +5,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::msgs;
 
+/// Standard gravity, m/s^2 (iOS reports accelerations in these units of g).
+pub const GRAVITY: f64 = 9.80665;
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuSample {
     /// Header stamp, nanoseconds since the epoch.
@@ -36,7 +39,35 @@ impl From<&msgs::Imu> for ImuSample {
     }
 }
 
+/// The shared bags' nominal covariances (diagonal; orientation yaw uncertain), which the
+/// simulator and the importers publish too: they are not calibrated noise figures.
+const ORIENTATION_VARIANCE: [f64; 3] = [0.01, 0.01, 0.1];
+const GYRO_VARIANCE: f64 = 1e-4;
+const ACCEL_VARIANCE: f64 = 1e-2;
+
+fn diagonal([a, b, c]: [f64; 3]) -> [f64; 9] {
+    [a, 0.0, 0.0, 0.0, b, 0.0, 0.0, 0.0, c]
+}
+
 impl ImuSample {
+    /// The `sensor_msgs/Imu` a phone driver would publish for this sample (no orientation:
+    /// `orientation_covariance[0] = -1`, as ROS defines it).
+    pub fn to_message(&self, frame_id: &str) -> msgs::Imu {
+        let (orientation, orientation_covariance) = match &self.orientation {
+            Some(q) => (msgs::Quaternion::from(q), diagonal(ORIENTATION_VARIANCE)),
+            None => (msgs::Quaternion::default(), diagonal([-1.0, 0.0, 0.0])),
+        };
+        msgs::Imu {
+            header: msgs::Header::new(self.stamp_ns, frame_id),
+            orientation,
+            orientation_covariance,
+            angular_velocity: msgs::Vector3::from(&self.gyro),
+            angular_velocity_covariance: diagonal([GYRO_VARIANCE; 3]),
+            linear_acceleration: msgs::Vector3::from(&self.accel),
+            linear_acceleration_covariance: diagonal([ACCEL_VARIANCE; 3]),
+        }
+    }
+
     /// True when every value is finite (drivers do send NaN).
     pub fn is_finite(&self) -> bool {
         self.gyro
@@ -90,6 +121,19 @@ mod tests {
         assert!((q.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert!((q.axis().unwrap().z - 1.0).abs() < 1e-12);
         assert_eq!(s.gyro, Vector3::new(0.1, 0.2, 0.3));
+    }
+
+    #[test]
+    fn a_sample_survives_the_trip_through_a_message() {
+        let s = ImuSample::from(&message());
+        assert_eq!(ImuSample::from(&s.to_message("imu_link")), s);
+        let none = ImuSample {
+            orientation: None,
+            ..s
+        };
+        let m = none.to_message("imu_link");
+        assert_eq!(m.orientation_covariance[0], -1.0);
+        assert_eq!(ImuSample::from(&m), none);
     }
 
     #[test]

@@ -292,6 +292,23 @@ pub struct PoseStamped {
     pub pose: Pose,
 }
 
+impl PoseStamped {
+    pub fn new(
+        stamp_ns: i64,
+        frame_id: &str,
+        position: &nalgebra::Vector3<f64>,
+        orientation: &nalgebra::UnitQuaternion<f64>,
+    ) -> Self {
+        PoseStamped {
+            header: Header::new(stamp_ns, frame_id),
+            pose: Pose {
+                position: Point::from(position),
+                orientation: Quaternion::from(orientation),
+            },
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PoseWithCovariance {
     pub pose: Pose,

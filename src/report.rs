@@ -48,7 +48,7 @@ fn metric_values(m: &Metrics) -> [f64; 4] {
 }
 
 /// Methods in first-seen order.
-fn methods(rows: &[Row]) -> Vec<&str> {
+pub fn methods(rows: &[Row]) -> Vec<&str> {
     let mut out: Vec<&str> = Vec::new();
     for r in rows {
         if !out.contains(&r.method.as_str()) {

@@ -152,6 +152,7 @@ fn the_demo_bag_is_the_documented_simulation() {
 fn the_readme_main_command_scores_every_method_on_the_demo_bag() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("demo.json");
+    let plots = dir.path().join("plots");
     let out = run_ok(&[
         "eval",
         demo_bag().to_str().unwrap(),
@@ -159,6 +160,8 @@ fn the_readme_main_command_scores_every_method_on_the_demo_bag() {
         "zero,pdr,ronin-resnet,res2net-cbam",
         "--json",
         json.to_str().unwrap(),
+        "--plot",
+        plots.to_str().unwrap(),
     ]);
     let text = String::from_utf8_lossy(&out.stdout);
     let report = read_json(&json);
@@ -176,6 +179,27 @@ fn the_readme_main_command_scores_every_method_on_the_demo_bag() {
             assert!(v.is_finite() && v >= 0.0, "{method} {key} = {v}");
         }
         assert!(text.contains(method), "{method} not in the table:\n{text}");
+    }
+    // The plots: one trajectory figure with every method and the truth, and the box plots.
+    let svg = std::fs::read_to_string(plots.join("demo.trajectory.svg")).expect("trajectory plot");
+    for label in [
+        "ground truth",
+        "zero",
+        "pdr",
+        "ronin-resnet",
+        "res2net-cbam",
+        "x (m)",
+        "y (m)",
+    ] {
+        assert!(svg.contains(label), "trajectory plot lacks {label:?}");
+    }
+    assert!(
+        svg.matches("<polyline").count() >= 5,
+        "a line per method and the truth"
+    );
+    let boxes = std::fs::read_to_string(plots.join("boxplots.svg")).expect("box plots");
+    for label in ["ATE (m)", "RTE (m)", "ronin-resnet"] {
+        assert!(boxes.contains(label), "box plots lack {label:?}");
     }
     // The walker never stops for long: standing still cannot score well on its velocities.
     assert!(metric("zero", "vel_rmse") > 0.6);

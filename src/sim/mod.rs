@@ -12,10 +12,11 @@ pub mod walker;
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::bag::{BagError, BagWriter};
+use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::rng::Rng;
 use carry::{Carry, CarryMode};
@@ -113,8 +114,6 @@ const EPOCH_NS: i64 = 1_700_000_000_000_000_000;
 const TICK: f64 = 1e-3;
 /// First sample time: the central differences need a tick of history.
 const START: f64 = 0.01;
-/// The shared bags' nominal covariances (orientation yaw uncertain).
-const ORIENTATION_COVARIANCE: [f64; 9] = [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.1];
 
 /// The phone's motion at one instant: pose, world acceleration and body angular rate.
 #[derive(Debug, Clone, Copy)]
@@ -208,13 +207,24 @@ where
                     let k = prev.lerp(&current, next_imu);
                     let reading =
                         sensor.read(k.t, config.imu_rate, &k.rate, &k.accel, &k.pose.rotation);
-                    sink(Event::Imu(imu_message(k.t, &reading)))?;
+                    let sample = ImuSample {
+                        stamp_ns: stamp_ns(k.t),
+                        gyro: reading.gyro,
+                        accel: reading.accel,
+                        orientation: Some(reading.orientation),
+                    };
+                    sink(Event::Imu(sample.to_message("imu_link")))?;
                     summary.imu_messages += 1;
                     imu_k += 1;
                     next_imu = imu_time(imu_k, &mut stamps);
                 } else if gt_due {
                     let k = prev.lerp(&current, next_gt);
-                    sink(Event::GroundTruth(pose_message(k.t, &k.pose)))?;
+                    sink(Event::GroundTruth(msgs::PoseStamped::new(
+                        stamp_ns(k.t),
+                        "map",
+                        &k.pose.translation.vector,
+                        &k.pose.rotation,
+                    )))?;
                     summary.ground_truth_messages += 1;
                     gt_k += 1;
                     next_gt = START + gt_k as f64 / config.ground_truth_rate;
@@ -229,30 +239,6 @@ where
         }
     }
     Ok(summary)
-}
-
-fn imu_message(t: f64, r: &sensor::Reading) -> msgs::Imu {
-    let diagonal = |v: f64| [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v];
-    msgs::Imu {
-        header: msgs::Header::new(stamp_ns(t), "imu_link"),
-        orientation: msgs::Quaternion::from(&r.orientation),
-        orientation_covariance: ORIENTATION_COVARIANCE,
-        angular_velocity: msgs::Vector3::from(&r.gyro),
-        angular_velocity_covariance: diagonal(1e-4),
-        linear_acceleration: msgs::Vector3::from(&r.accel),
-        linear_acceleration_covariance: diagonal(1e-2),
-    }
-}
-
-fn pose_message(t: f64, pose: &Isometry3<f64>) -> msgs::PoseStamped {
-    let q: UnitQuaternion<f64> = pose.rotation;
-    msgs::PoseStamped {
-        header: msgs::Header::new(stamp_ns(t), "map"),
-        pose: msgs::Pose {
-            position: msgs::Point::from(&pose.translation.vector),
-            orientation: msgs::Quaternion::from(&q),
-        },
-    }
 }
 
 /// Simulates into a bag (rosbag2 directory, or bare MCAP when `out` ends in `.mcap`) with
@@ -285,6 +271,7 @@ pub fn write_bag(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::UnitQuaternion;
 
     fn collect(config: &SimConfig) -> Vec<Event> {
         let mut events = Vec::new();

@@ -9,8 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::rng::Rng;
 
-/// Standard gravity, m/s^2.
-pub const GRAVITY: f64 = 9.80665;
+use crate::imu::GRAVITY;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SensorConfig {
