@@ -11,6 +11,9 @@ inertial_odometry:
       stride: 10          # samples between outputs: 20 Hz odometry
       max_gap: 0.25       # s; a longer hole in IMU stamps restarts the window, position holds
       batch: 1            # windows per network call (replay/eval use --batch, default 64)
+      # Orientation: message (the Imu's; samples without one dropped), ahrs (the built-in 6-axis
+      # AHRS always) or auto (the message's until one says it has none, then the AHRS).
+      orientation_source: auto
     pdr:
       step_length: 0.67   # m per step (the paper's baseline)
       peak_threshold: 0.5 # m/s^2 above gravity, after the low-pass
@@ -32,4 +35,3 @@ inertial_odometry:
     node:
       imu_queue_depth: 200  # best-effort /imu subscription: 1 s at 200 Hz before a stall drops samples
       odom_queue_depth: 100 # reliable /odom publisher
-      no_imu_warning_period: 5.0  # s of wall time without IMU before (repeated) warnings

@@ -1,5 +1,6 @@
 //! The command line: `run` the node, `replay` one bag, `eval` a directory of bags, `train`.
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -245,6 +246,8 @@ pub enum CliError {
     /// The run produced results, but a bag could not be read to its end.
     #[error("{0} bag(s) could not be read to the end (see above)")]
     Incomplete(usize),
+    #[error("interrupted: what was read is scored above and its output finalised")]
+    Interrupted,
 }
 
 /// `--params`, then `--ros-args --params-file`s, then `-p` overrides, as the node takes them.
@@ -358,7 +361,8 @@ fn summary_line(r: &ReplayResult) -> String {
     let c = r.counters;
     format!(
         "{}: {} IMU messages over {:.1} s; dropped {} (non-finite {}, no orientation {}, \
-         out of order {}), gaps {}",
+         out of order {}), gaps {}, clock jumps back {}, accelerometer saturated {}, oriented by \
+         the AHRS {}",
         r.bag,
         r.imu_messages,
         r.imu_duration,
@@ -366,7 +370,10 @@ fn summary_line(r: &ReplayResult) -> String {
         c.non_finite,
         c.no_orientation,
         c.out_of_order,
-        c.gaps
+        c.gaps,
+        c.clock_jumps,
+        c.saturated,
+        c.ahrs
     )
 }
 
@@ -407,13 +414,17 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
         .as_ref()
         .map(|p| OutputOptions::new(p, args.overwrite));
     let bar = spinner(bag.name());
+    let interrupt = interrupt_flag();
     let result = replay(
         &bag,
         &topics(&args.common),
         &[method],
         &params,
         output.as_ref(),
-        &mut |n| bar.set_position(n),
+        &mut |n| {
+            bar.set_position(n);
+            checked(&interrupt)
+        },
     )?;
     bar.finish_and_clear();
     eprintln!("{}", summary_line(&result));
@@ -430,8 +441,32 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     if !rows.is_empty() {
         emit(&rows, &config, &args.common)?;
     }
+    if result.interrupted {
+        return Err(CliError::Interrupted);
+    }
     // What was read is scored and written above; the damage is the one error reported.
     result.stopped.map_or(Ok(()), |e| Err(e.into()))
+}
+
+/// Set by the first SIGINT/SIGTERM of a replay or eval, which then stop reading and finish what
+/// they read (output bags finalised); a second signal exits at once (130).
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let set = flag.clone();
+    let _ = ctrlc::set_handler(move || {
+        if set.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+    });
+    flag
+}
+
+fn checked(flag: &AtomicBool) -> ControlFlow<()> {
+    if flag.load(Ordering::Relaxed) {
+        ControlFlow::Break(())
+    } else {
+        ControlFlow::Continue(())
+    }
 }
 
 /// Bags under `dir`: rosbag2 directories (with metadata.yaml) and loose .mcap files.
@@ -474,6 +509,7 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     {
         bar.set_style(style);
     }
+    let interrupt = interrupt_flag();
     // Bags are independent: one worker per core, results kept in bag order.
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<ReplayResult, ReplayError>>>> =
@@ -485,8 +521,13 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(path) = bags.get(i) else { break };
+                    if interrupt.load(Ordering::Relaxed) {
+                        break;
+                    }
                     let r = Bag::open(path).map_err(ReplayError::from).and_then(|bag| {
-                        replay(&bag, &topics, &methods, &params, None, &mut |_| {})
+                        replay(&bag, &topics, &methods, &params, None, &mut |_| {
+                            checked(&interrupt)
+                        })
                     });
                     bar.inc(1);
                     if let Ok(mut all) = results.lock() {
@@ -516,6 +557,9 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         rows.extend(score(&r, &config, &args.common)?);
     }
     emit(&rows, &config, &args.common)?;
+    if interrupt.load(Ordering::Relaxed) {
+        return Err(CliError::Interrupted);
+    }
     if incomplete > 0 {
         return Err(CliError::Incomplete(incomplete));
     }

@@ -5,6 +5,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::msgs;
 
+/// The largest stamp magnitude a `builtin_interfaces/Time` holds, ns.
+const MAX_STAMP_NS: i64 = (i32::MAX as i64 + 1) * 1_000_000_000;
+
 /// Standard gravity, m/s^2 (iOS reports accelerations in these units of g).
 pub const GRAVITY: f64 = 9.80665;
 
@@ -68,12 +71,16 @@ impl ImuSample {
         }
     }
 
-    /// True when every value is finite (drivers do send NaN).
+    /// True when every value is finite (drivers do send NaN) and the stamp is one a ROS header
+    /// can carry (`builtin_interfaces/Time`: signed 32-bit seconds), so stamp arithmetic cannot
+    /// overflow.
     pub fn is_finite(&self) -> bool {
-        self.gyro
-            .iter()
-            .chain(self.accel.iter())
-            .all(|v| v.is_finite())
+        self.stamp_ns.unsigned_abs() <= MAX_STAMP_NS.unsigned_abs()
+            && self
+                .gyro
+                .iter()
+                .chain(self.accel.iter())
+                .all(|v| v.is_finite())
             && self
                 .orientation
                 .is_none_or(|q| q.coords.iter().all(|v| v.is_finite()))

@@ -4,6 +4,7 @@
 //! it from MCAP bags, [`node`] from a live ROS 2 topic, and [`eval`] scores it against ground
 //! truth.
 
+pub mod ahrs;
 pub mod align;
 pub mod bag;
 pub mod cli;

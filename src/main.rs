@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use inertial_odometry::cli::{Cli, run};
+use inertial_odometry::cli::{Cli, CliError, run};
 use inertial_odometry::ros_args::RosArgs;
 
 fn main() -> ExitCode {
@@ -19,7 +19,11 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::FAILURE
+            match e {
+                // As a shell reports a process ended by SIGINT.
+                CliError::Interrupted => ExitCode::from(130),
+                _ => ExitCode::FAILURE,
+            }
         }
     }
 }

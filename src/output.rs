@@ -227,8 +227,17 @@ impl PathBuilder {
         }
     }
 
-    /// Adds the estimate's pose; returns the path when one is due.
+    /// Adds the estimate's pose; returns the path when one is due. After a clock jump back the
+    /// path starts again (a path's poses are in time order).
     pub fn push(&mut self, e: &Estimate) -> Option<msgs::Path> {
+        if self
+            .poses
+            .back()
+            .is_some_and(|p| p.header.stamp.to_nanos() > e.stamp_ns)
+        {
+            self.poses.clear();
+            self.last_published_ns = None;
+        }
         self.poses.push_back(msgs::PoseStamped {
             header: msgs::Header::new(e.stamp_ns, &self.frame),
             pose: pose(e),
@@ -319,6 +328,19 @@ mod tests {
         let last = p.flush().expect("poses since 2 s are unpublished");
         assert_eq!(last.header.stamp.to_nanos(), 59 * 50_000_000);
         assert!(p.flush().is_none(), "flushed once");
+    }
+
+    #[test]
+    fn path_starts_again_after_a_clock_jump_back() {
+        let mut p = PathBuilder::new(&OutputConfig::default());
+        for i in 0..30 {
+            p.push(&estimate(100_000_000_000 + i * 50_000_000, 0.0));
+        }
+        let path = p
+            .push(&estimate(0, 0.0))
+            .expect("published at once after the jump");
+        assert_eq!(path.poses.len(), 1);
+        assert!(p.push(&estimate(50_000_000, 0.0)).is_none());
     }
 
     #[test]

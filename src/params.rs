@@ -154,9 +154,6 @@ impl Params {
         if self.node.imu_queue_depth == 0 || self.node.odom_queue_depth == 0 {
             return Err("node.imu_queue_depth and node.odom_queue_depth must be >= 1".into());
         }
-        if !(self.node.no_imu_warning_period.is_finite() && self.node.no_imu_warning_period > 0.0) {
-            return Err("node.no_imu_warning_period must be > 0".into());
-        }
         if !(self.output.velocity_std >= 0.0 && self.output.position_variance_per_metre >= 0.0) {
             return Err(
                 "output.velocity_std and output.position_variance_per_metre must be >= 0 \

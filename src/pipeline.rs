@@ -1,11 +1,12 @@
 //! The pure pipeline: IMU samples in, velocities and poses out. It knows nothing of DDS or MCAP;
 //! the node and the bag replay both drive it, so what replay measures is what the node publishes.
 
-use nalgebra::{UnitQuaternion, Vector2};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::ahrs::{Ahrs, AhrsConfig};
 use crate::align::AlignedSample;
-use crate::imu::ImuSample;
+use crate::imu::{GRAVITY, ImuSample};
 use crate::integrate::Integrator;
 use crate::resample::{Continuity, Resampler, Window, Windower};
 use crate::velocity::VelocitySource;
@@ -24,6 +25,21 @@ pub struct PipelineConfig {
     /// Windows handed to the velocity source at once. 1 for a live node (no added latency);
     /// replay batches for speed (outputs then come in bursts, same values to float rounding).
     pub batch: usize,
+    /// Where each sample's orientation comes from.
+    pub orientation_source: OrientationSource,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OrientationSource {
+    /// The message's orientation; samples without one are dropped.
+    Message,
+    /// Always the built-in 6-axis AHRS (gyro + accelerometer).
+    Ahrs,
+    /// The message's orientation until a message says it has none (`orientation_covariance[0]
+    /// == -1`, or a zero quaternion); from then on the AHRS, which runs all along so it has
+    /// settled by then.
+    Auto,
 }
 
 impl Default for PipelineConfig {
@@ -34,6 +50,7 @@ impl Default for PipelineConfig {
             stride: 10,
             max_gap: 0.25,
             batch: 1,
+            orientation_source: OrientationSource::Auto,
         }
     }
 }
@@ -67,6 +84,18 @@ pub enum Outcome {
     DroppedOutOfOrder,
     /// Accepted after a hole of this many seconds: the window restarted, position held.
     AcceptedAfterGap(f64),
+    /// Accepted after the stamps went back this many seconds: restarted as after a hole.
+    AcceptedAfterClockJump(f64),
+}
+
+impl Outcome {
+    /// The stream restarts at this sample: earlier windows are finished, position held.
+    fn restarts(self) -> bool {
+        matches!(
+            self,
+            Outcome::AcceptedAfterGap(_) | Outcome::AcceptedAfterClockJump(_)
+        )
+    }
 }
 
 /// Counts of [`Outcome`]s, for the logs and the replay summary.
@@ -77,6 +106,11 @@ pub struct Counters {
     pub no_orientation: u64,
     pub out_of_order: u64,
     pub gaps: u64,
+    pub clock_jumps: u64,
+    /// Accepted samples whose accelerometer sat at its range (see [`saturated`]).
+    pub saturated: u64,
+    /// Accepted samples oriented by the built-in AHRS.
+    pub ahrs: u64,
 }
 
 impl Counters {
@@ -86,6 +120,10 @@ impl Counters {
             Outcome::AcceptedAfterGap(_) => {
                 self.accepted += 1;
                 self.gaps += 1;
+            }
+            Outcome::AcceptedAfterClockJump(_) => {
+                self.accepted += 1;
+                self.clock_jumps += 1;
             }
             Outcome::DroppedNonFinite => self.non_finite += 1,
             Outcome::DroppedNoOrientation => self.no_orientation += 1,
@@ -98,12 +136,27 @@ impl Counters {
     }
 }
 
+/// A clipped accelerometer repeats its rail value: an axis above 1.5 g that reads exactly what it
+/// read one sample before (phones deliver float32 readings that never repeat exactly while
+/// moving). The Nexus 5 and iPhone 4S of the shared bags clip at 2 g when running.
+pub fn saturated(previous: &Vector3<f64>, accel: &Vector3<f64>) -> bool {
+    previous
+        .iter()
+        .zip(accel.iter())
+        .any(|(a, b)| a == b && b.abs() > 1.5 * GRAVITY)
+}
+
 pub struct Pipeline {
     resampler: Resampler,
     windower: Windower,
     source: Box<dyn VelocitySource>,
     integrator: Integrator,
     counters: Counters,
+    orientation_source: OrientationSource,
+    ahrs: Ahrs,
+    /// `auto` has met a message without orientation: the AHRS orients everything from then on.
+    ahrs_only: bool,
+    last_accel: Option<Vector3<f64>>,
     grid: Vec<AlignedSample>,
     window: usize,
     batch: usize,
@@ -120,6 +173,10 @@ impl Pipeline {
             source,
             integrator: Integrator::default(),
             counters: Counters::default(),
+            orientation_source: config.orientation_source,
+            ahrs: Ahrs::new(&AhrsConfig::default(), config.max_gap),
+            ahrs_only: config.orientation_source == OrientationSource::Ahrs,
+            last_accel: None,
             grid: Vec::new(),
             window: config.window,
             batch: config.batch.max(1),
@@ -137,7 +194,7 @@ impl Pipeline {
         self.grid.clear();
         let outcome = self.accept(sample);
         self.counters.count(outcome);
-        if let Outcome::AcceptedAfterGap(_) = outcome {
+        if outcome.restarts() {
             // Windows from before the hole are finished first, then the stream restarts.
             self.finish(out);
             self.windower.reset();
@@ -187,15 +244,46 @@ impl Pipeline {
         if !sample.is_finite() {
             return Outcome::DroppedNonFinite;
         }
-        let Some(orientation) = sample.orientation else {
+        let estimated = match self.orientation_source {
+            OrientationSource::Message => None,
+            _ => self
+                .ahrs
+                .update(sample.stamp_ns, &sample.gyro, &sample.accel),
+        };
+        if self.orientation_source == OrientationSource::Auto && sample.orientation.is_none() {
+            if !self.ahrs_only {
+                log::warn!(
+                    "IMU messages carry no orientation: using the built-in AHRS from now on"
+                );
+            }
+            self.ahrs_only = true;
+        }
+        let orientation = if self.ahrs_only {
+            estimated
+        } else {
+            sample.orientation
+        };
+        let Some(orientation) = orientation else {
             return Outcome::DroppedNoOrientation;
         };
         let aligned = AlignedSample::new(sample.stamp_ns, sample.gyro, sample.accel, orientation);
-        match self.resampler.push(aligned, &mut self.grid) {
-            Err(_) => Outcome::DroppedOutOfOrder,
+        let outcome = match self.resampler.push(aligned, &mut self.grid) {
+            Err(_) => return Outcome::DroppedOutOfOrder,
             Ok(Continuity::Continuous) => Outcome::Accepted,
             Ok(Continuity::Gap { seconds }) => Outcome::AcceptedAfterGap(seconds),
+            Ok(Continuity::ClockJump { seconds }) => Outcome::AcceptedAfterClockJump(seconds),
+        };
+        if self.ahrs_only {
+            self.counters.ahrs += 1;
         }
+        if self
+            .last_accel
+            .is_some_and(|last| saturated(&last, &sample.accel))
+        {
+            self.counters.saturated += 1;
+        }
+        self.last_accel = Some(sample.accel);
+        outcome
     }
 }
 
@@ -222,10 +310,15 @@ mod tests {
     }
 
     fn pipeline() -> Pipeline {
-        Pipeline::new(
-            &PipelineConfig::default(),
-            Box::new(Constant(Vector2::new(1.0, 0.0))),
-        )
+        pipeline_with(OrientationSource::Auto)
+    }
+
+    fn pipeline_with(orientation_source: OrientationSource) -> Pipeline {
+        let config = PipelineConfig {
+            orientation_source,
+            ..PipelineConfig::default()
+        };
+        Pipeline::new(&config, Box::new(Constant(Vector2::new(1.0, 0.0))))
     }
 
     #[test]
@@ -278,7 +371,7 @@ mod tests {
 
     #[test]
     fn bad_samples_are_dropped_and_counted() {
-        let mut p = pipeline();
+        let mut p = pipeline_with(OrientationSource::Message);
         let mut out = Vec::new();
         p.push(&sample(0), &mut out);
         let mut nan = sample(5_000_000);
@@ -295,6 +388,86 @@ mod tests {
             (2, 1, 1, 1)
         );
         assert_eq!(c.dropped(), 3);
+    }
+
+    #[test]
+    fn a_clock_jump_back_restarts_the_stream_instead_of_dropping_everything_after_it() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        for i in 0..400 {
+            p.push(&sample(100_000_000_000 + i * 5_000_000), &mut out);
+        }
+        let before = out.len();
+        let last = out.last().unwrap().position;
+        // The clock goes back 100 s; a small step back is still an out-of-order sample.
+        let Outcome::AcceptedAfterClockJump(back) = p.push(&sample(0), &mut out) else {
+            panic!("not taken as a clock jump");
+        };
+        assert!((back - 101.995).abs() < 1e-9, "{back}");
+        assert_eq!(
+            p.push(&sample(-5_000_000), &mut out),
+            Outcome::DroppedOutOfOrder
+        );
+        for i in 1..400 {
+            assert_eq!(p.push(&sample(i * 5_000_000), &mut out), Outcome::Accepted);
+        }
+        assert!(out.len() > before + 15, "outputs resume after the jump");
+        // Position holds across the jump, then integrates again at 1 m/s.
+        assert_eq!(out[before].position, last);
+        assert!(out.last().unwrap().position.x > last.x + 0.5);
+        assert_eq!(p.counters().clock_jumps, 1);
+    }
+
+    #[test]
+    fn a_clipped_accelerometer_is_counted() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        for i in 0..10 {
+            let mut s = sample(i * 5_000_000);
+            s.accel.x = if i < 5 { 1.0 + i as f64 } else { 19.6133 };
+            p.push(&s, &mut out);
+        }
+        assert_eq!(p.counters().saturated, 4);
+    }
+
+    #[test]
+    fn rate_changes_mid_stream_keep_the_output_grid() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        let mut t = 0i64;
+        for (rate, seconds) in [(100, 5), (200, 5), (50, 5)] {
+            for _ in 0..rate * seconds {
+                assert_eq!(p.push(&sample(t), &mut out), Outcome::Accepted);
+                t += 1_000_000_000 / rate;
+            }
+        }
+        // One output every 50 ms from the first full window on, whatever the input rate.
+        let steps: Vec<i64> = out
+            .windows(2)
+            .map(|w| w[1].stamp_ns - w[0].stamp_ns)
+            .collect();
+        assert!(steps.iter().all(|&d| d == 50_000_000), "{steps:?}");
+        // The grid spans 0 to 14.98 s: 2997 points, (2997 - 200) / 10 + 1 windows.
+        assert_eq!(out.len(), 280);
+        let c = p.counters();
+        assert_eq!((c.gaps, c.dropped()), (0, 0));
+    }
+
+    #[test]
+    fn auto_turns_to_the_ahrs_at_the_first_message_without_orientation() {
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        let tilted = UnitQuaternion::from_euler_angles(0.3, 0.0, 0.0);
+        let mut s = sample(0);
+        s.orientation = Some(tilted);
+        assert_eq!(p.push(&s, &mut out), Outcome::Accepted);
+        let mut blind = sample(5_000_000);
+        blind.orientation = None;
+        assert_eq!(p.push(&blind, &mut out), Outcome::Accepted);
+        // From now on even messages with an orientation are oriented by the AHRS (one frame).
+        assert_eq!(p.push(&sample(10_000_000), &mut out), Outcome::Accepted);
+        let c = p.counters();
+        assert_eq!((c.accepted, c.ahrs, c.dropped()), (3, 2, 0));
     }
 
     #[test]

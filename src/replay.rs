@@ -5,6 +5,7 @@
 //! publishes.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -88,6 +89,8 @@ pub struct ReplayResult {
     pub output: Option<PathBuf>,
     /// Why reading stopped before the end of the bag.
     pub stopped: Option<BagError>,
+    /// `progress` asked to stop (SIGINT): what was read is replayed, scored and written.
+    pub interrupted: bool,
 }
 
 struct OutputBag {
@@ -389,14 +392,15 @@ impl Replayer {
 }
 
 /// Replays `bag` through one pipeline per method. The output bag, if asked for, carries the
-/// first method's odometry. `progress` is called now and then with the messages read so far.
+/// first method's odometry. `progress` is called now and then with the messages read so far;
+/// `Break` stops reading there, and the part read is finished as if the bag ended.
 pub fn replay(
     bag: &Bag,
     topics: &Topics,
     methods: &[Method],
     params: &Params,
     output: Option<&OutputOptions>,
-    progress: &mut dyn FnMut(u64),
+    progress: &mut dyn FnMut(u64) -> ControlFlow<()>,
 ) -> Result<ReplayResult, ReplayError> {
     let mut samples = Samples::new(bag, topics)?;
     let sources = methods
@@ -426,13 +430,15 @@ pub fn replay(
             .is_none_or(|t| t.iter().any(|t| t.name == topics.ground_truth)),
     };
     let mut stopped = None;
+    let mut interrupted = false;
     while let Some(item) = samples.next() {
         if let Err(e) = item.and_then(|s| r.handle(s)) {
             stopped = Some(e);
             break;
         }
-        if samples.messages_read() % 4096 == 0 {
-            progress(samples.messages_read());
+        if samples.messages_read() % 1024 == 0 && progress(samples.messages_read()).is_break() {
+            interrupted = true;
+            break;
         }
     }
     // Even after damage: the windows read before it are still replayed.
@@ -464,5 +470,6 @@ pub fn replay(
             .then(|| GroundTruth::new(r.gt_poses, GROUND_TRUTH_MAX_GAP)),
         output,
         stopped,
+        interrupted,
     })
 }

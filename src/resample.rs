@@ -16,6 +16,11 @@ pub enum Continuity {
     Gap {
         seconds: f64,
     },
+    /// The stamps went back by more than the allowed gap (a clock reset, a replay loop): the
+    /// grid restarted at the sample.
+    ClockJump {
+        seconds: f64,
+    },
 }
 
 /// A sample whose stamp is not after the previous one; it is dropped.
@@ -62,6 +67,12 @@ impl Resampler {
             self.restart(s, out);
             return Ok(Continuity::Continuous);
         };
+        if s.stamp_ns < a.stamp_ns - self.max_gap_ns {
+            self.restart(s, out);
+            return Ok(Continuity::ClockJump {
+                seconds: (a.stamp_ns - s.stamp_ns) as f64 * 1e-9,
+            });
+        }
         if s.stamp_ns <= a.stamp_ns {
             return Err(NotAfterPrevious {
                 stamp_ns: s.stamp_ns,

@@ -172,6 +172,7 @@ fn rclpy_peer_receives_what_replay_writes() {
     assert_eq!(params["method"], "ronin-resnet");
     assert_eq!(params["pipeline.stride"], 10);
     assert_eq!(params["output.odom_frame"], "odom");
+    assert_eq!(params["pipeline.orientation_source"], "auto");
     let rejected = seen["set_rejected"].as_str().unwrap_or_default();
     assert!(
         rejected.contains("read-only"),
@@ -263,22 +264,11 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
         assert!(log.contains(message), "{args:?} {env:?}: {log}");
         assert!(!log.contains("panicked"), "{log}");
     }
-    let (code, log) = run_node_briefly(
-        64,
-        &[
-            "--method",
-            "zero",
-            "--ros-args",
-            "-p",
-            "node.no_imu_warning_period:=1.0",
-        ],
-        &[],
-        5.0,
-    );
+    let (code, log) = run_node_briefly(64, &["--method", "zero"], &[], 12.0);
     assert_eq!(code, Some(0), "{log}");
-    // One a second once the node is up (start-up takes a fraction of the 5 s).
+    // One every 5 s once the node is up (start-up takes a fraction of a second).
     let warnings = log.matches("no IMU message on /imu").count();
-    assert!((2..=5).contains(&warnings), "{warnings} warnings:\n{log}");
+    assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
 }
 
 /// Payloads that do not decode as sensor_msgs/Imu (a broken driver) are skipped and counted in

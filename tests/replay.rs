@@ -2,6 +2,9 @@
 
 mod common;
 
+use std::ops::ControlFlow;
+
+use common::tyrex;
 use inertial_odometry::bag::Bag;
 use inertial_odometry::eval::{EvalConfig, evaluate};
 use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage, TfMessage};
@@ -21,7 +24,7 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
         &[Method::Pdr],
         &params,
         Some(&OutputOptions::new(&out, false)),
-        &mut |_| {},
+        &mut |_| ControlFlow::Continue(()),
     )
     .unwrap();
     assert!(result.stopped.is_none());
@@ -105,7 +108,7 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
         &[Method::Zero],
         &Params::default(),
         None,
-        &mut |_| {},
+        &mut |_| ControlFlow::Continue(()),
     )
     .unwrap();
     let gt = r.ground_truth.as_ref().unwrap();
@@ -219,7 +222,7 @@ fn ground_truth_may_be_odometry() {
             &[Method::Pdr],
             &Params::default(),
             None,
-            &mut |_| {},
+            &mut |_| ControlFlow::Continue(()),
         )
         .unwrap();
         evaluate(
@@ -311,4 +314,44 @@ fn tf_is_written_beside_odometry_when_asked() {
     // Off by default: no /tf topic at all.
     let plain = replay_to("plain", &[]);
     assert_eq!(common::topic_count(&plain, "/tf"), None);
+}
+
+#[test]
+fn sigint_during_replay_finalises_the_output_read_so_far() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("partial_run");
+    let bag = tyrex().join("val/Jakob_Nexus5_Dist_Texting");
+    // The paper network replays this bag in ~30 s here: a signal after 3 s lands mid-way.
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_inertial_odometry"))
+        .args([
+            "replay",
+            bag.to_str().unwrap(),
+            "--method",
+            "res2net-cbam",
+            "--out",
+        ])
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let killed = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let done = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    let odom = common::topic_count(&out, "/odom").expect("a finalised bag with /odom");
+    assert!(
+        (1..2000).contains(&odom),
+        "{odom} odometry messages: the bag covers part of the replay"
+    );
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("partial_run")]);
 }

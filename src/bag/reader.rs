@@ -197,6 +197,11 @@ struct OpenFile {
     reader: mcap::io::MessageReader<BufReader<Counting>>,
 }
 
+/// Larger records (chunks, after decompression) are taken for damage: a corrupt length field would
+/// otherwise have the reader allocate whatever it says (the harness in `tests/fuzz.rs` found
+/// 1.4e18 bytes asked for, which aborts the process). rosbag2 writes chunks of about 1 MB.
+const MAX_RECORD_BYTES: usize = 256 << 20;
+
 /// Iterator over a bag's messages. After an error it yields nothing more.
 pub struct Messages {
     files: Vec<PathBuf>,
@@ -232,7 +237,11 @@ impl Messages {
             path,
             size,
             bytes,
-            reader: mcap::io::MessageReader::new(source),
+            reader: mcap::io::MessageReader::new_with_options(
+                source,
+                mcap::sans_io::LinearReaderOptions::default()
+                    .with_record_length_limit(MAX_RECORD_BYTES),
+            ),
         });
         Ok(true)
     }

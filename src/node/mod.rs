@@ -38,16 +38,18 @@ pub struct NodeConfig {
     pub imu_queue_depth: usize,
     /// Depth of the reliable `odom` publisher, messages.
     pub odom_queue_depth: usize,
-    /// Wall-clock seconds without IMU before warning (and between repeated warnings).
-    pub no_imu_warning_period: f64,
 }
+
+/// Wall-clock time without IMU before warning (and between repeated warnings). A constant, not a
+/// parameter: the node stays at 24 parameter values, as many as a `get_parameters` reply carries
+/// through RustDDS 0.15.1 (a longer reply is fragmented, and its fragments arrive malformed).
+const NO_IMU_WARNING_PERIOD: Duration = Duration::from_secs(5);
 
 impl Default for NodeConfig {
     fn default() -> Self {
         NodeConfig {
             imu_queue_depth: 200,
             odom_queue_depth: 100,
-            no_imu_warning_period: 5.0,
         }
     }
 }
@@ -291,7 +293,7 @@ pub fn run(
         unreadable_logged: 0,
         last_unreadable_log: None,
     };
-    let warn_period = Duration::from_secs_f64(node_config.no_imu_warning_period);
+    let warn_period = NO_IMU_WARNING_PERIOD;
     let mut last_imu = Instant::now();
     let mut last_warning = Instant::now();
     smol::block_on(async {
@@ -375,14 +377,20 @@ impl Driver {
         let outcome = self
             .pipeline
             .push(&ImuSample::from(msg), &mut self.estimates);
-        if let Outcome::AcceptedAfterGap(seconds) = outcome {
-            let c = self.pipeline.counters();
-            info!(
+        let c = self.pipeline.counters();
+        match outcome {
+            Outcome::AcceptedAfterGap(seconds) => info!(
                 "IMU stamps jump {seconds:.3} s: window restarted, position held (gaps {}, \
                  dropped {})",
                 c.gaps,
                 c.dropped()
-            );
+            ),
+            Outcome::AcceptedAfterClockJump(seconds) => warn!(
+                "IMU stamps went back {seconds:.3} s (clock reset?): stream restarted, position \
+                 held, path cleared (clock jumps {})",
+                c.clock_jumps
+            ),
+            _ => {}
         }
         let completed = !self.estimates.is_empty();
         for e in self.estimates.drain(..) {
