@@ -31,6 +31,21 @@ fn vec3(v: &inertial_odometry::msgs::Vector3) -> Vector3<f64> {
     Vector3::new(v.x, v.y, v.z)
 }
 
+/// Runs `import DATASET DIR --out OUT`, which must fail cleanly; returns its stderr.
+fn import_fails(dataset: &str, dir: &Path, out: &Path) -> String {
+    let o = run(&[
+        "import",
+        dataset,
+        dir.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
 fn replay_scores(bag: &Path, method: &str) {
     let out = run_ok(&["replay", bag.to_str().unwrap(), "--method", method]);
     let text = String::from_utf8_lossy(&out.stdout);
@@ -96,15 +111,7 @@ fn ronin_sequence_imports_with_its_units_quaternion_order_and_calibration() {
 #[test]
 fn ronin_folder_without_data_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
-    let o = run(&[
-        "import",
-        "ronin",
-        dir.path().to_str().unwrap(),
-        "--out",
-        dir.path().join("x").to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let err = import_fails("ronin", dir.path(), &dir.path().join("x"));
     assert!(err.contains("no data.hdf5"), "{err}");
 }
 
@@ -202,15 +209,7 @@ fn oxiod_gravity_that_contradicts_the_attitude_is_refused() {
     // Gravity towards the top edge of an upright phone: not what CoreMotion reports.
     write_oxiod(&data, 50, [0.0, 1.0, 0.0]);
     let out = dir.path().join("bags");
-    let o = run(&[
-        "import",
-        "oxiod",
-        data.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let err = import_fails("oxiod", &data, &out);
     assert!(err.contains("disagree by 180.0 degrees"), "{err}");
     assert!(!out.join("seq1").exists());
 }
@@ -223,16 +222,7 @@ fn oxiod_rows_that_do_not_match_are_clear_errors() {
     let vi = data.join("syn/vi1.csv");
     let text = std::fs::read_to_string(&vi).unwrap();
     std::fs::write(&vi, text.lines().take(10).collect::<Vec<_>>().join("\n")).unwrap();
-    let out = dir.path().join("bags");
-    let o = run(&[
-        "import",
-        "oxiod",
-        data.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let err = import_fails("oxiod", &data, &dir.path().join("bags"));
     assert!(
         err.contains("20 rows but") && err.contains("has 10"),
         "{err}"
