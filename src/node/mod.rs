@@ -339,10 +339,12 @@ pub fn run(
     });
     let stats = driver.finish();
     info!(
-        "stopping: {} IMU messages ({} unreadable), {} odometry, {} paths, {} publish errors; \
-         latency {}",
+        "stopping: {} IMU messages ({} unreadable, {} accepted, {} dropped), {} odometry, {} \
+         paths, {} publish errors; latency {}",
         stats.imu_messages,
         stats.unreadable,
+        stats.counters.accepted,
+        stats.counters.dropped(),
         stats.odometry_published,
         stats.paths_published,
         stats.publish_errors,
