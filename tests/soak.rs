@@ -60,8 +60,7 @@ fn logged(log: &str, key: &str) -> u64 {
         .unwrap_or_else(|| panic!("{key} not in {line}"));
     line[..at]
         .split(|c: char| !c.is_ascii_digit())
-        .filter(|s| !s.is_empty())
-        .last()
+        .rfind(|s| !s.is_empty())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no count before {key} in {line}"))
 }
