@@ -296,7 +296,7 @@ fn undecodable_imu_messages_are_skipped_and_counted() {
     assert!(lines <= 7, "throttled to about one line a second: {lines}");
     // 5 s at ~94 Hz, one bad payload per 25 good ones.
     assert!(
-        log.contains("(19 unreadable)") || log.contains("(20 unreadable)"),
+        log.contains("(19 unreadable,") || log.contains("(20 unreadable,"),
         "{log}"
     );
 }
