@@ -3,11 +3,15 @@
 
 mod common;
 
+use std::ops::ControlFlow;
 use std::path::Path;
 use std::process::Output;
 
 use inertial_odometry::bag::{Bag, BagWriter};
 use inertial_odometry::msgs::{PoseStamped, RosMessage};
+use inertial_odometry::params::Params;
+use inertial_odometry::replay::{Topics, replay};
+use inertial_odometry::velocity::Method;
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
@@ -176,4 +180,85 @@ fn metadata_without_custom_data_opens() {
     std::fs::write(bag.join("metadata.yaml"), meta).unwrap();
     let opened = Bag::open(&bag).unwrap();
     assert_eq!(opened.topics().unwrap().len(), 2);
+}
+
+/// The demo bag rewritten with its messages out of log-time order: blocks of 400 messages in
+/// reverse order, and within each block neighbours swapped.
+fn scrambled_demo(path: &Path) {
+    let source = Bag::open(Path::new("bags/demo")).unwrap();
+    let mut messages: Vec<_> = source.messages().map(Result::unwrap).collect();
+    for pair in messages.chunks_mut(2) {
+        pair.reverse();
+    }
+    let mut w = BagWriter::create(path, false).unwrap();
+    let mut ids = std::collections::HashMap::new();
+    for block in messages.chunks(400).rev() {
+        for m in block {
+            let id = match ids.get(m.topic()) {
+                Some(&id) => id,
+                None => {
+                    let id = w.add_topic(m.topic(), m.type_name()).unwrap();
+                    ids.insert(m.topic().to_string(), id);
+                    id
+                }
+            };
+            w.write_raw(id, m.log_time_ns, &m.data).unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_bag_written_out_of_order_is_read_in_log_time_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let scrambled = dir.path().join("scrambled.mcap");
+    scrambled_demo(&scrambled);
+    let original = Bag::open(Path::new("bags/demo")).unwrap();
+    let bag = Bag::open(&scrambled).unwrap();
+    let stamps: Vec<u64> = bag.messages().map(|m| m.unwrap().log_time_ns).collect();
+    assert_eq!(stamps.len() as u64, original.messages().count() as u64);
+    assert!(stamps.is_sorted(), "messages not in log-time order");
+
+    let run = |bag: &Bag| {
+        replay(
+            bag,
+            &Topics::default(),
+            &[Method::Pdr],
+            &Params::default(),
+            None,
+            &mut |_| ControlFlow::Continue(()),
+        )
+        .unwrap()
+    };
+    let (want, got) = (run(&original), run(&bag));
+    assert_eq!(got.counters.out_of_order, 0);
+    assert_eq!(got.counters, want.counters);
+    assert_eq!(got.runs, want.runs);
+    assert!(got.stopped.is_none());
+}
+
+#[test]
+fn an_out_of_order_bag_cut_short_is_read_as_written_and_its_late_samples_dropped() {
+    let dir = tempfile::tempdir().unwrap();
+    let scrambled = dir.path().join("scrambled.mcap");
+    scrambled_demo(&scrambled);
+    // Without its summary the file has no chunk index to sort by.
+    let bytes = std::fs::read(&scrambled).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 9 / 10]).unwrap();
+    let result = replay(
+        &Bag::open(&cut).unwrap(),
+        &Topics::default(),
+        &[Method::Pdr],
+        &Params::default(),
+        None,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    assert!(result.stopped.is_some());
+    // Swapped neighbours: about one IMU sample in two comes after a later one.
+    let c = result.counters;
+    assert!(c.out_of_order * 3 > c.accepted, "{c:?}");
+    // Reversed blocks: each is a jump back in time, a restart.
+    assert!(c.clock_jumps > 10, "{c:?}");
 }

@@ -1,8 +1,13 @@
+use std::collections::HashMap;
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use mcap::{McapError, Summary};
 
 use super::metadata::MetadataFile;
 use super::{BagError, TopicInfo, TopicList, io_error};
@@ -142,7 +147,8 @@ impl Bag {
         Ok(Some(found.type_name.clone()))
     }
 
-    /// Streams every message in file order; memory stays bounded by one chunk.
+    /// Streams every message, in log-time order where the file indexes its chunks (see
+    /// [`Source`]); memory stays bounded by a chunk.
     pub fn messages(&self) -> Messages {
         Messages {
             files: self.files.clone(),
@@ -156,10 +162,7 @@ impl Bag {
 }
 
 fn summary_topics(file: &Path) -> Result<Option<Vec<TopicInfo>>, BagError> {
-    let f = File::open(file).map_err(io_error(file))?;
-    // SAFETY: the map is read-only and dropped before returning; bags are not written while read.
-    let map = unsafe { memmap2::Mmap::map(&f) }.map_err(io_error(file))?;
-    let Ok(Some(summary)) = mcap::Summary::read(&map) else {
+    let Some(summary) = read_summary(file)? else {
         return Ok(None);
     };
     let counts = summary.stats.map(|s| s.channel_message_counts);
@@ -176,6 +179,31 @@ fn summary_topics(file: &Path) -> Result<Option<Vec<TopicInfo>>, BagError> {
     Ok(Some(topics))
 }
 
+/// The file's summary section, or `None` where it has none or it is damaged (a bag cut short
+/// loses its summary): such a file is still read, front to back.
+fn read_summary(path: &Path) -> Result<Option<Summary>, BagError> {
+    let mut file = File::open(path).map_err(io_error(path))?;
+    let size = file.metadata().map_err(io_error(path))?.len();
+    let mut reader = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(SummaryReadEvent::ReadRequest(n)) => {
+                let read = file.read(reader.insert(n)).map_err(io_error(path))?;
+                reader.notify_read(read);
+            }
+            Ok(SummaryReadEvent::SeekRequest(to)) => {
+                reader.notify_seeked(file.seek(to).map_err(io_error(path))?);
+            }
+            Err(_) => return Ok(None),
+        }
+    }
+    Ok(reader.finish())
+}
+
 /// Counts bytes taken from the file, to say where a damaged bag stopped.
 struct Counting {
     file: File,
@@ -190,11 +218,115 @@ impl Read for Counting {
     }
 }
 
+/// How one file's messages are taken out of it.
+enum Source {
+    /// The summary indexes the chunks: messages come in log-time order whatever order they were
+    /// written in, one chunk in memory at a time (more only where chunks overlap in time).
+    Indexed {
+        file: File,
+        channels: HashMap<u16, Arc<mcap::Channel<'static>>>,
+        reader: Box<IndexedReader>,
+        chunk: Vec<u8>,
+    },
+    /// No summary (a bag cut short, or written without chunk indexes): front to back, in the
+    /// order written. Out-of-order stamps are then the pipeline's to drop.
+    Linear(Box<mcap::io::MessageReader<BufReader<Counting>>>),
+}
+
 struct OpenFile {
     path: PathBuf,
     size: u64,
+    /// How far into the file reading has got, for the error that says where it stopped.
     bytes: Arc<AtomicU64>,
-    reader: mcap::io::MessageReader<BufReader<Counting>>,
+    source: Source,
+}
+
+impl OpenFile {
+    fn open(path: PathBuf) -> Result<OpenFile, BagError> {
+        let summary = read_summary(&path)?.filter(|s| !s.chunk_indexes.is_empty());
+        let file = File::open(&path).map_err(io_error(&path))?;
+        let size = file.metadata().map_err(io_error(&path))?.len();
+        let bytes = Arc::new(AtomicU64::new(0));
+        let indexed = summary.and_then(|summary| {
+            let options = IndexedReaderOptions::new().with_record_length_limit(MAX_RECORD_BYTES);
+            // An index that does not add up is no worse than no index: read front to back.
+            IndexedReader::new_with_options(&summary, options)
+                .ok()
+                .map(|reader| (summary.channels, reader))
+        });
+        let source = match indexed {
+            Some((channels, reader)) => Source::Indexed {
+                file,
+                channels,
+                reader: Box::new(reader),
+                chunk: Vec::new(),
+            },
+            None => Source::Linear(Box::new(mcap::io::MessageReader::new_with_options(
+                BufReader::with_capacity(
+                    1 << 16,
+                    Counting {
+                        file,
+                        bytes: bytes.clone(),
+                    },
+                ),
+                mcap::sans_io::LinearReaderOptions::default()
+                    .with_record_length_limit(MAX_RECORD_BYTES),
+            ))),
+        };
+        Ok(OpenFile {
+            path,
+            size,
+            bytes,
+            source,
+        })
+    }
+
+    fn next(&mut self) -> Option<Result<BagMessage, McapError>> {
+        match &mut self.source {
+            Source::Linear(reader) => Some(reader.next()?.map(|m| BagMessage {
+                channel: m.channel,
+                log_time_ns: m.log_time,
+                data: m.data.into_owned(),
+            })),
+            Source::Indexed {
+                file,
+                channels,
+                reader,
+                chunk,
+            } => loop {
+                match reader.next_event()? {
+                    Ok(IndexedReadEvent::ReadChunkRequest { offset, length }) => {
+                        let read = file
+                            .seek(SeekFrom::Start(offset))
+                            .and_then(|_| {
+                                chunk.resize(length, 0);
+                                file.read_exact(chunk)
+                            })
+                            .map_err(McapError::from)
+                            .and_then(|()| reader.insert_chunk_record_data(offset, chunk));
+                        if let Err(e) = read {
+                            return Some(Err(e));
+                        }
+                        self.bytes.store(offset + length as u64, Ordering::Relaxed);
+                    }
+                    Ok(IndexedReadEvent::Message { header, data }) => {
+                        return Some(match channels.get(&header.channel_id) {
+                            Some(channel) => Ok(BagMessage {
+                                channel: channel.clone(),
+                                log_time_ns: header.log_time,
+                                data: data.to_vec(),
+                            }),
+                            None => Err(McapError::UnknownChannel(
+                                header.sequence,
+                                header.channel_id,
+                            )),
+                        });
+                    }
+                    Err(e) => return Some(Err(e)),
+                }
+            },
+        }
+    }
 }
 
 /// Larger records (chunks, after decompression) are taken for damage: a corrupt length field would
@@ -223,26 +355,7 @@ impl Messages {
             return Ok(false);
         };
         self.next_file += 1;
-        let file = File::open(&path).map_err(io_error(&path))?;
-        let size = file.metadata().map_err(io_error(&path))?.len();
-        let bytes = Arc::new(AtomicU64::new(0));
-        let source = BufReader::with_capacity(
-            1 << 16,
-            Counting {
-                file,
-                bytes: bytes.clone(),
-            },
-        );
-        self.current = Some(OpenFile {
-            path,
-            size,
-            bytes,
-            reader: mcap::io::MessageReader::new_with_options(
-                source,
-                mcap::sans_io::LinearReaderOptions::default()
-                    .with_record_length_limit(MAX_RECORD_BYTES),
-            ),
-        });
+        self.current = Some(OpenFile::open(path)?);
         Ok(true)
     }
 }
@@ -263,15 +376,11 @@ impl Iterator for Messages {
                 }
                 continue;
             };
-            match open.reader.next() {
+            match open.next() {
                 Some(Ok(m)) => {
                     self.read += 1;
-                    self.last_log_time = Some(m.log_time);
-                    return Some(Ok(BagMessage {
-                        channel: m.channel,
-                        log_time_ns: m.log_time,
-                        data: m.data.into_owned(),
-                    }));
+                    self.last_log_time = Some(m.log_time_ns);
+                    return Some(Ok(m));
                 }
                 Some(Err(source)) => {
                     self.done = true;
