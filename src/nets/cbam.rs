@@ -19,9 +19,9 @@ pub struct CbamConfig {
 
 #[derive(Module, Debug)]
 pub struct Cbam {
-    mlp_in: Linear,
-    mlp_out: Linear,
-    spatial: ConvBn,
+    pub(super) mlp_in: Linear,
+    pub(super) mlp_out: Linear,
+    pub(super) spatial: ConvBn,
 }
 
 impl CbamConfig {

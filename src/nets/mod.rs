@@ -3,8 +3,10 @@
 
 pub mod blocks;
 pub mod cbam;
+pub mod engine;
 pub mod res2net;
 pub mod resnet;
+pub mod sgemm;
 pub mod source;
 pub mod weights;
 

@@ -64,13 +64,13 @@ const PLANES: [usize; 4] = [64, 128, 256, 512];
 
 #[derive(Module, Debug)]
 pub struct Bottle2neck {
-    reduce: ConvBn,
-    splits: Vec<ConvBn>,
+    pub(super) reduce: ConvBn,
+    pub(super) splits: Vec<ConvBn>,
     /// Only in the first ("stage") block of a layer: pools the split that is not convolved.
-    pool: Option<AvgPool1d>,
-    expand: ConvBn,
-    downsample: Option<ConvBn>,
-    width: usize,
+    pub(super) pool: Option<AvgPool1d>,
+    pub(super) expand: ConvBn,
+    pub(super) downsample: Option<ConvBn>,
+    pub(super) width: usize,
 }
 
 impl Bottle2neck {
@@ -140,14 +140,14 @@ impl Bottle2neck {
 
 #[derive(Module, Debug)]
 pub struct Res2NetCbam {
-    stem: ConvBn,
+    pub(super) stem: ConvBn,
     stem_pool: MaxPool1d,
-    layers: Vec<Vec<Bottle2neck>>,
-    cbam: Cbam,
-    cbam_before: usize,
-    cbam_head: Cbam,
+    pub(super) layers: Vec<Vec<Bottle2neck>>,
+    pub(super) cbam: Cbam,
+    pub(super) cbam_before: usize,
+    pub(super) cbam_head: Cbam,
     dropout: Dropout,
-    fc: Linear,
+    pub(super) fc: Linear,
 }
 
 impl Res2NetCbamConfig {

@@ -29,9 +29,9 @@ pub struct RoninResNetConfig {
 
 #[derive(Module, Debug)]
 pub struct BasicBlock {
-    conv1: ConvBn,
-    conv2: ConvBn,
-    downsample: Option<ConvBn>,
+    pub(super) conv1: ConvBn,
+    pub(super) conv2: ConvBn,
+    pub(super) downsample: Option<ConvBn>,
 }
 
 impl BasicBlock {
@@ -64,13 +64,13 @@ impl BasicBlock {
 
 #[derive(Module, Debug)]
 pub struct RoninResNet {
-    stem: ConvBn,
+    pub(super) stem: ConvBn,
     stem_pool: MaxPool1d,
-    blocks: Vec<BasicBlock>,
-    transform: ConvBn,
-    fc1: Linear,
-    fc2: Linear,
-    fc3: Linear,
+    pub(super) blocks: Vec<BasicBlock>,
+    pub(super) transform: ConvBn,
+    pub(super) fc1: Linear,
+    pub(super) fc2: Linear,
+    pub(super) fc3: Linear,
     dropout: Dropout,
 }
 

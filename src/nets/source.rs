@@ -1,32 +1,28 @@
-//! A network as a velocity source: one window in, one velocity out, on the inference device.
+//! A network as a velocity source: windows in, velocities out, through the inference engine.
 
 use std::path::Path;
 
-use burn::prelude::*;
 use nalgebra::Vector2;
 
+use super::engine::{Act, FastNet};
+use super::inference_device;
 use super::weights::{self, WeightsError, WeightsInfo};
-use super::{VelocityNet, inference_device};
 use crate::resample::Window;
 use crate::velocity::VelocitySource;
 
 pub struct NetworkSource {
-    net: VelocityNet,
+    net: FastNet,
     info: WeightsInfo,
-    device: Device,
-    input: Vec<f32>,
 }
 
 impl NetworkSource {
-    /// Loads `path` (which must hold the `expected` network) and folds it for inference.
+    /// Loads `path` (which must hold the `expected` network), folds it and compiles it for the
+    /// engine.
     pub fn load(path: &Path, expected: &str) -> Result<Self, WeightsError> {
-        let device = inference_device();
-        let (net, info) = weights::load(path, expected, &device)?;
+        let (net, info) = weights::load(path, expected, &inference_device())?;
         Ok(NetworkSource {
-            net: net.fold(),
+            net: FastNet::from(&net.fold()),
             info,
-            device,
-            input: Vec::new(),
         })
     }
 
@@ -46,20 +42,16 @@ impl VelocitySource for NetworkSource {
         let Some(n) = windows.first().map(|w| w.samples.len()) else {
             return;
         };
-        self.input.clear();
-        for w in windows {
-            for ch in 0..6 {
-                self.input
-                    .extend(w.samples.iter().map(|s| s.channels()[ch] as f32));
+        // The engine's layout: channel-major, each window's series side by side.
+        let mut x = Act::zeros(6, windows.len(), n);
+        for (ch, row) in x.data.chunks_exact_mut(windows.len() * n).enumerate() {
+            for (w, dst) in windows.iter().zip(row.chunks_exact_mut(n)) {
+                for (d, s) in dst.iter_mut().zip(w.samples) {
+                    *d = s.channels()[ch] as f32;
+                }
             }
         }
-        let x = Tensor::<3>::from_data(
-            TensorData::new(self.input.clone(), [windows.len(), 6, n]),
-            &self.device,
-        );
-        let v = self.net.forward(x).into_data().try_to_vec::<f32>();
-        // The head is Linear(.., 2) in f32: anything else is a programming error.
-        let v = v.expect("network output is f32");
+        let v = self.net.forward(&x);
         out.extend(v.chunks(2).map(|p| Vector2::new(p[0] as f64, p[1] as f64)));
     }
 

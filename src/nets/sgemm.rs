@@ -1,0 +1,467 @@
+//! The engine's matrix product, `C += A B` in f32: an AVX-512 kernel where the CPU has one, the
+//! `gemm` crate elsewhere.
+//!
+//! Measured here (AMD EPYC, AVX-512), the `gemm` crate reaches about 41 GFLOP/s on one core
+//! whatever the shape, under half of what PyTorch's oneDNN gets from the same core; the network
+//! time is ~85 % matrix products. This kernel is the textbook one (Goto/BLIS): both operands
+//! packed into panels per 256-deep slice of the inner dimension, a 6 x 64 tile of C held in 24
+//! registers while the slice streams through, tiles shared out over rayon's threads. A product
+//! whose output is narrow (a batch-1 window deep in the network has 7 columns) is computed
+//! transposed, so the 64-wide vector side runs along the long dimension.
+
+/// Rows of C per tile (broadcast operands).
+const MR: usize = 6;
+/// Columns of C per tile: four 16-lane registers.
+const NR: usize = 64;
+/// Depth of one packed slice: a 256 x 64 panel of B (64 KiB) stays in L2 while every tile row
+/// of A passes over it.
+const KC: usize = 256;
+
+/// A constant left operand (a layer's weights) packed once in both of the kernel's layouts:
+/// re-packing the weights every call cost more than a narrow product (a batch-1 window deep in
+/// the network, which runs transposed) and a few per cent of a wide one.
+#[derive(Debug, Clone)]
+pub struct Packed {
+    rows: usize,
+    depth: usize,
+    /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`.
+    panels: Vec<f32>,
+    /// For the product as it stands: tile `t`, step `kk`, row `r` is `a[t * MR + r][kk]`.
+    tiles: Vec<f32>,
+}
+
+impl Packed {
+    /// `a` is `rows x depth`, row-major.
+    pub fn new(a: &[f32], rows: usize, depth: usize) -> Packed {
+        assert_eq!(a.len(), rows * depth);
+        let mut panels = vec![0.0; rows.div_ceil(NR) * depth * NR];
+        let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
+        for (i, row) in a.chunks_exact(depth).enumerate() {
+            for (kk, v) in row.iter().enumerate() {
+                panels[(i / NR * depth + kk) * NR + i % NR] = *v;
+                tiles[(i / MR * depth + kk) * MR + i % MR] = *v;
+            }
+        }
+        Packed {
+            rows,
+            depth,
+            panels,
+            tiles,
+        }
+    }
+}
+
+/// `dst[m][n] += a[m][k] * b[k][n]`, all row-major and dense; `packed`, when given, is `a`
+/// packed by [`Packed::new`]. `threads`: share the product out over rayon's threads.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_acc(
+    dst: &mut [f32],
+    a: &[f32],
+    packed: Option<&Packed>,
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    threads: bool,
+) {
+    assert!(dst.len() == m * n && a.len() == m * k && b.len() == k * n);
+    assert!(packed.is_none_or(|p| p.rows == m && p.depth == k));
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        let c = Strided {
+            ptr: dst.as_mut_ptr(),
+            rs: n,
+            cs: 1,
+        };
+        let a = Strided {
+            ptr: a.as_ptr().cast_mut(),
+            rs: k,
+            cs: 1,
+        };
+        let b = Strided {
+            ptr: b.as_ptr().cast_mut(),
+            rs: n,
+            cs: 1,
+        };
+        // SAFETY: the CPU has AVX-512F (checked above); the three views cover exactly the
+        // three slices, whose lengths were checked, and dst does not alias a or b.
+        unsafe { avx512::product(c, a, b, m, k, n, packed, threads) };
+        return;
+    }
+    // SAFETY: dense row-major m x n, m x k and k x n buffers (checked above); dst is not aliased.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            true,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            if threads {
+                gemm::Parallelism::Rayon(0)
+            } else {
+                gemm::Parallelism::None
+            },
+        );
+    }
+}
+
+/// A matrix by its first element and its row and column strides (in elements).
+#[derive(Clone, Copy)]
+struct Strided {
+    ptr: *mut f32,
+    rs: usize,
+    cs: usize,
+}
+
+// SAFETY: the views are only shared between the threads of one product, which read the
+// operands and write disjoint tiles of the output.
+unsafe impl Send for Strided {}
+unsafe impl Sync for Strided {}
+
+impl Strided {
+    fn transposed(self) -> Strided {
+        Strided {
+            rs: self.cs,
+            cs: self.rs,
+            ..self
+        }
+    }
+
+    /// # Safety
+    /// `(i, j)` lies inside the viewed matrix.
+    unsafe fn at(&self, i: usize, j: usize) -> *mut f32 {
+        // SAFETY: the caller keeps (i, j) inside the matrix.
+        unsafe { self.ptr.add(i * self.rs + j * self.cs) }
+    }
+}
+
+/// How much of the padded tiles holds real output, for the product computed as it stands
+/// (`m` rows in MR tiles, `n` columns in NR tiles).
+fn tile_use(m: usize, n: usize) -> f64 {
+    let pad = |x: usize, t: usize| x as f64 / (x.div_ceil(t) * t) as f64;
+    pad(m, MR) * pad(n, NR)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use rayon::prelude::*;
+
+    use super::{KC, MR, NR, Packed, Strided, tile_use};
+
+    /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; the views cover valid matrices of those shapes; C aliases neither.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn product(
+        c: Strided,
+        a: Strided,
+        b: Strided,
+        m: usize,
+        k: usize,
+        n: usize,
+        packed: Option<&Packed>,
+        threads: bool,
+    ) {
+        if m == 0 || n == 0 || k == 0 {
+            return;
+        }
+        // C^T = B^T A^T when that fills the 64-wide tiles better; A^T is then the right
+        // operand, already in panels where `packed` has it.
+        let (c, a, b, m, n, tiles_a, panels_b) = if tile_use(n, m) > tile_use(m, n) {
+            let panels_b = packed.map(|p| p.panels.as_slice());
+            (
+                c.transposed(),
+                b.transposed(),
+                a.transposed(),
+                n,
+                m,
+                None,
+                panels_b,
+            )
+        } else {
+            (c, a, b, m, n, packed.map(|p| p.tiles.as_slice()), None)
+        };
+        let panels = n.div_ceil(NR);
+        // Few flops: threads cost more than they save.
+        let threads = if threads && m * n * k >= 1 << 21 {
+            rayon::current_num_threads().min(panels)
+        } else {
+            1
+        };
+        let per = panels.div_ceil(threads);
+        let work = |t: usize| {
+            let first = t * per;
+            let last = ((t + 1) * per).min(panels);
+            // SAFETY: as for `product`; each thread writes only the columns of its own panels.
+            unsafe { columns(c, a, tiles_a, b, panels_b, m, k, n, first..last) };
+        };
+        if threads == 1 {
+            work(0);
+        } else {
+            (0..threads).into_par_iter().for_each(work);
+        }
+    }
+
+    /// The product restricted to the column panels `panels` of C.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn columns(
+        c: Strided,
+        a: Strided,
+        tiles_a: Option<&[f32]>,
+        b: Strided,
+        panels_b: Option<&[f32]>,
+        m: usize,
+        k: usize,
+        n: usize,
+        panels: std::ops::Range<usize>,
+    ) {
+        let row_tiles = m.div_ceil(MR);
+        let mut packed_a = vec![0.0f32; row_tiles * MR * KC];
+        let mut packed_b = vec![0.0f32; KC * NR];
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            // Tile t of this slice: at t * tile_stride + slice_offset.
+            let (a_tiles, tile_stride, slice_offset) = match tiles_a {
+                Some(all) => (all, k * MR, k0 * MR),
+                None => {
+                    // SAFETY: rows < m and columns k0..k0 + kc < k lie inside A.
+                    unsafe { pack_a(&mut packed_a, a, m, k0, kc) };
+                    (packed_a.as_slice(), KC * MR, 0)
+                }
+            };
+            for p in panels.clone() {
+                let j0 = p * NR;
+                let nr = NR.min(n - j0);
+                let panel = match panels_b {
+                    // Panel p starts at step 0; this slice at step k0.
+                    Some(all) => &all[(p * k + k0) * NR..(p * k + k0 + kc) * NR],
+                    None => {
+                        // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
+                        unsafe { pack_b(&mut packed_b, b, k0, kc, j0, nr) };
+                        &packed_b[..kc * NR]
+                    }
+                };
+                for t in 0..row_tiles {
+                    let i0 = t * MR;
+                    // SAFETY: the tile's mr x nr corner lies inside C; the panels hold kc
+                    // slices of MR and NR values.
+                    unsafe {
+                        tile(
+                            kc,
+                            a_tiles[t * tile_stride + slice_offset..].as_ptr(),
+                            panel.as_ptr(),
+                            c.at(i0, j0),
+                            c,
+                            MR.min(m - i0),
+                            nr,
+                        )
+                    };
+                }
+            }
+        }
+    }
+
+    /// A's rows in MR-row tiles, each `kc` steps of MR values (zero past row m).
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pack_a(dst: &mut [f32], a: Strided, m: usize, k0: usize, kc: usize) {
+        for t in 0..m.div_ceil(MR) {
+            let tile = &mut dst[t * MR * KC..t * MR * KC + kc * MR];
+            for r in 0..MR {
+                let i = t * MR + r;
+                for kk in 0..kc {
+                    tile[kk * MR + r] = if i < m {
+                        // SAFETY: i < m and k0 + kk < k (the caller's slice).
+                        unsafe { *a.at(i, k0 + kk) }
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+    }
+
+    /// `kc` rows of B's columns `j0..j0 + nr`, NR values a row (zero past column n).
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pack_b(dst: &mut [f32], b: Strided, k0: usize, kc: usize, j0: usize, nr: usize) {
+        for kk in 0..kc {
+            let row = &mut dst[kk * NR..(kk + 1) * NR];
+            if b.cs == 1 {
+                // SAFETY: columns j0..j0 + nr of row k0 + kk are contiguous and inside B.
+                let src = unsafe { std::slice::from_raw_parts(b.at(k0 + kk, j0), nr) };
+                row[..nr].copy_from_slice(src);
+            } else {
+                for (j, v) in row[..nr].iter_mut().enumerate() {
+                    // SAFETY: inside B, as above.
+                    *v = unsafe { *b.at(k0 + kk, j0 + j) };
+                }
+            }
+            row[nr..].fill(0.0);
+        }
+    }
+
+    /// One MR x NR tile: `C[..mr][..nr] += sum over kc of a-column x b-row`.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tile(
+        kc: usize,
+        a: *const f32,
+        b: *const f32,
+        c: *mut f32,
+        view: Strided,
+        mr: usize,
+        nr: usize,
+    ) {
+        // 24 named accumulators: as an array, LLVM spilled part of it to the stack every step.
+        let z = _mm512_setzero_ps();
+        let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
+        let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
+        let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
+        let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
+        let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
+        let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
+        for kk in 0..kc {
+            // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+            unsafe {
+                let row = b.add(kk * NR);
+                let b0 = _mm512_loadu_ps(row);
+                let b1 = _mm512_loadu_ps(row.add(16));
+                let b2 = _mm512_loadu_ps(row.add(32));
+                let b3 = _mm512_loadu_ps(row.add(48));
+                let col = a.add(kk * MR);
+                let a0 = _mm512_set1_ps(*col.add(0));
+                c00 = _mm512_fmadd_ps(a0, b0, c00);
+                c01 = _mm512_fmadd_ps(a0, b1, c01);
+                c02 = _mm512_fmadd_ps(a0, b2, c02);
+                c03 = _mm512_fmadd_ps(a0, b3, c03);
+                let a1 = _mm512_set1_ps(*col.add(1));
+                c10 = _mm512_fmadd_ps(a1, b0, c10);
+                c11 = _mm512_fmadd_ps(a1, b1, c11);
+                c12 = _mm512_fmadd_ps(a1, b2, c12);
+                c13 = _mm512_fmadd_ps(a1, b3, c13);
+                let a2 = _mm512_set1_ps(*col.add(2));
+                c20 = _mm512_fmadd_ps(a2, b0, c20);
+                c21 = _mm512_fmadd_ps(a2, b1, c21);
+                c22 = _mm512_fmadd_ps(a2, b2, c22);
+                c23 = _mm512_fmadd_ps(a2, b3, c23);
+                let a3 = _mm512_set1_ps(*col.add(3));
+                c30 = _mm512_fmadd_ps(a3, b0, c30);
+                c31 = _mm512_fmadd_ps(a3, b1, c31);
+                c32 = _mm512_fmadd_ps(a3, b2, c32);
+                c33 = _mm512_fmadd_ps(a3, b3, c33);
+                let a4 = _mm512_set1_ps(*col.add(4));
+                c40 = _mm512_fmadd_ps(a4, b0, c40);
+                c41 = _mm512_fmadd_ps(a4, b1, c41);
+                c42 = _mm512_fmadd_ps(a4, b2, c42);
+                c43 = _mm512_fmadd_ps(a4, b3, c43);
+                let a5 = _mm512_set1_ps(*col.add(5));
+                c50 = _mm512_fmadd_ps(a5, b0, c50);
+                c51 = _mm512_fmadd_ps(a5, b1, c51);
+                c52 = _mm512_fmadd_ps(a5, b2, c52);
+                c53 = _mm512_fmadd_ps(a5, b3, c53);
+            }
+        }
+        let acc = [
+            [c00, c01, c02, c03],
+            [c10, c11, c12, c13],
+            [c20, c21, c22, c23],
+            [c30, c31, c32, c33],
+            [c40, c41, c42, c43],
+            [c50, c51, c52, c53],
+        ];
+        if view.cs == 1 && nr == NR {
+            for (r, acc_r) in acc.iter().enumerate().take(mr) {
+                for (q, v) in acc_r.iter().enumerate() {
+                    // SAFETY: row r < mr and 64 columns of the tile lie inside C, contiguous.
+                    unsafe {
+                        let p = c.add(r * view.rs + q * 16);
+                        _mm512_storeu_ps(p, _mm512_add_ps(_mm512_loadu_ps(p), *v));
+                    }
+                }
+            }
+        } else {
+            let mut spill = [[0.0f32; NR]; MR];
+            for (r, acc_r) in acc.iter().enumerate() {
+                for (q, v) in acc_r.iter().enumerate() {
+                    // SAFETY: 16 floats fit at q * 16 in a row of NR.
+                    unsafe { _mm512_storeu_ps(spill[r][q * 16..].as_mut_ptr(), *v) };
+                }
+            }
+            for (r, row) in spill.iter().enumerate().take(mr) {
+                for (j, v) in row.iter().enumerate().take(nr) {
+                    // SAFETY: (r, j) inside the tile's valid corner, inside C.
+                    unsafe { *c.add(r * view.rs + j * view.cs) += v };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f64> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                c[i * n + j] = (0..k)
+                    .map(|p| a[i * k + p] as f64 * b[p * n + j] as f64)
+                    .sum();
+            }
+        }
+        c
+    }
+
+    /// Every edge case of the tiling: shapes below, at and above the tile sizes and the slice
+    /// depth, narrow products that run transposed, and accumulation onto what dst held.
+    #[test]
+    fn the_product_matches_a_plain_triple_loop() {
+        let mut rng = Rng::new(5, 6, 7);
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (6, 256, 64),
+            (7, 257, 65),
+            (26, 78, 50),
+            (2048, 300, 7),
+            (13, 600, 200),
+            (64, 3, 2),
+            (130, 40, 1),
+        ] {
+            let mut v =
+                |len: usize| -> Vec<f32> { (0..len).map(|_| rng.normal() as f32).collect() };
+            let (a, b, start) = (v(m * k), v(k * n), v(m * n));
+            let want = naive(&a, &b, m, k, n);
+            let packed = Packed::new(&a, m, k);
+            for given in [None, Some(&packed)] {
+                let mut c = start.clone();
+                matmul_acc(&mut c, &a, given, &b, m, k, n, true);
+                for i in 0..m * n {
+                    let w = want[i] + start[i] as f64;
+                    let tol = 1e-4 * (k as f64).sqrt() * (1.0 + w.abs());
+                    assert!(
+                        (c[i] as f64 - w).abs() < tol,
+                        "{m}x{k}x{n} at {i}: {} vs {w}",
+                        c[i]
+                    );
+                }
+            }
+        }
+    }
+}
