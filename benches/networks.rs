@@ -1,14 +1,20 @@
-//! Inference speed of both networks on burn's CPU backends: batch-1 latency (median, p99) and
-//! batch-64 throughput. Thread count is the environment's (`RAYON_NUM_THREADS=1` for one core).
+//! Inference speed of both networks: the engine the velocity sources run (`nets::engine`) and
+//! burn's CPU backends; batch-1 latency (median, p99) and batch-64 throughput. Thread count is the
+//! environment's (`RAYON_NUM_THREADS=1` for one core).
 //!
-//! `cargo bench --bench networks [-- --quick] [-- ndarray]`: burn-ndarray is slow enough
-//! (about 0.3 s per paper-net window) that it only runs when asked.
+//! `cargo bench --bench networks [-- --quick] [-- ndarray] [-- train]`: burn-ndarray is slow
+//! enough (about 0.3 s per paper-net window) that it only runs when asked; `train` times one
+//! training step per network instead (batch 128, MSE, Adam: what `train` does per batch) on
+//! `nets::training_device()`.
 
 use std::time::Instant;
 
+use burn::nn::loss::{MseLoss, Reduction};
+use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet};
+use inertial_odometry::nets::engine::{Act, FastNet};
+use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet, training_device};
 
 fn time<F: FnMut()>(mut f: F, runs: usize) -> Vec<f64> {
     f(); // warm-up: allocations, gemm dispatch
@@ -27,42 +33,110 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
-fn bench(name: &str, backend: &str, net: &VelocityNet, device: &Device, quick: bool) {
-    let run = |batch: usize| {
-        let x = Tensor::<3>::random([batch, 6, 200], Distribution::Normal(0.0, 1.0), device);
-        move || {
-            let y = net.forward(x.clone());
-            let _ = y.into_data();
-        }
-    };
+fn threads() -> String {
+    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into())
+}
+
+/// Times `forward(batch)`'s closure at batch 1 and 64 and prints the table row.
+fn bench<F: FnMut()>(name: &str, runtime: &str, forward: impl Fn(usize) -> F, quick: bool) {
     let runs = if quick { 10 } else { 50 };
-    let single = time(run(1), runs);
-    let batch = time(run(64), if quick { 3 } else { 10 });
+    let single = time(forward(1), runs);
+    let batch = time(forward(64), if quick { 3 } else { 10 });
     println!(
-        "| {name} | {backend} | {:.2} ms | {:.2} ms | {:.0} windows/s |",
+        "| {name} | {runtime} | {} | {:.2} ms | {:.2} ms | {:.0} windows/s |",
+        threads(),
         percentile(&single, 0.5) * 1e3,
         percentile(&single, 0.99) * 1e3,
         64.0 / percentile(&batch, 0.5),
     );
 }
 
+/// One call of the burn module on a random batch.
+fn burn_forward<'a>(net: &'a VelocityNet, device: &Device, batch: usize) -> impl FnMut() + 'a {
+    let x = Tensor::<3>::random([batch, 6, 200], Distribution::Normal(0.0, 1.0), device);
+    move || {
+        let _ = net.forward(x.clone()).into_data();
+    }
+}
+
+/// One call of the engine on a random batch.
+fn engine_forward(net: &FastNet, batch: usize) -> impl FnMut() + '_ {
+    let mut x = Act::zeros(6, batch, 200);
+    let mut rng = inertial_odometry::rng::Rng::new(1, 2, 3);
+    x.data.iter_mut().for_each(|v| *v = rng.normal() as f32);
+    move || {
+        let _ = net.forward(&x);
+    }
+}
+
+/// Median seconds of one optimiser step at batch 128, from fresh weights on the training device.
+fn train_step(mut net: VelocityNet, quick: bool) -> f64 {
+    let device = training_device();
+    let mut optim = AdamConfig::new().init();
+    let x = Tensor::<3>::random([128, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+    let y = Tensor::<2>::random([128, 2], Distribution::Normal(0.0, 1.0), &device);
+    let mut steps = Vec::new();
+    for i in 0..if quick { 3 } else { 6 } {
+        let start = Instant::now();
+        let loss = MseLoss::new().forward(net.forward(x.clone()), y.clone(), Reduction::Mean);
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        net = optim.step(1e-4, net, grads);
+        // The first step allocates the optimiser's moments: not timed.
+        if i > 0 {
+            steps.push(start.elapsed().as_secs_f64());
+        }
+    }
+    steps.sort_by(f64::total_cmp);
+    percentile(&steps, 0.5)
+}
+
+/// Both networks with seeded random weights.
+fn networks(device: &Device) -> [(&'static str, VelocityNet); 2] {
+    device.seed(1);
+    [
+        (
+            "RoNIN-ResNet",
+            VelocityNet::RoninResNet(RoninResNetConfig::new().init(device)),
+        ),
+        (
+            "Res2Net-CBAM",
+            VelocityNet::Res2NetCbam(Res2NetCbamConfig::new().init(device)),
+        ),
+    ]
+}
+
 #[allow(deprecated)]
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
+    if args.iter().any(|a| a == "train") {
+        println!("| network | runtime | threads | training step, batch 128 |");
+        println!("| --- | --- | --- | --- |");
+        for (name, net) in networks(&training_device()) {
+            let step = train_step(net, quick);
+            println!(
+                "| {name} | burn-flex autodiff | {} | {step:.2} s |",
+                threads()
+            );
+        }
+        return;
+    }
     let mut backends = vec![("burn-flex", Device::flex())];
     if args.iter().any(|a| a == "ndarray") {
         backends.push(("burn-ndarray", Device::ndarray()));
     }
-    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
-    println!("threads: {threads}");
-    println!("| network | backend | batch 1 median | batch 1 p99 | batch 64 |");
-    println!("| --- | --- | --- | --- | --- |");
+    println!("| network | runtime | threads | batch 1 median | batch 1 p99 | batch 64 |");
+    println!("| --- | --- | --- | --- | --- | --- |");
+    let nets = networks(&Device::flex()).map(|(name, net)| (name, net.fold()));
+    for (name, net) in &nets {
+        let fast = FastNet::from(net);
+        bench(name, "engine", |b| engine_forward(&fast, b), quick);
+    }
     for (backend, device) in backends {
-        device.seed(1);
-        let ronin = VelocityNet::RoninResNet(RoninResNetConfig::new().init(&device)).fold();
-        bench("RoNIN-ResNet", backend, &ronin, &device, quick);
-        let paper = VelocityNet::Res2NetCbam(Res2NetCbamConfig::new().init(&device)).fold();
-        bench("Res2Net-CBAM", backend, &paper, &device, quick);
+        for (name, net) in &nets {
+            // Weights made on flex move to the backend under test.
+            let net = net.clone().to_device(&device);
+            bench(name, backend, |b| burn_forward(&net, &device, b), quick);
+        }
     }
 }
