@@ -3,14 +3,11 @@
 
 mod common;
 
-use std::ops::ControlFlow;
 use std::path::Path;
 use std::process::Output;
 
 use inertial_odometry::bag::{Bag, BagWriter};
 use inertial_odometry::msgs::{PoseStamped, RosMessage};
-use inertial_odometry::params::Params;
-use inertial_odometry::replay::{Topics, replay};
 use inertial_odometry::velocity::Method;
 
 fn stderr(o: &Output) -> String {
@@ -219,18 +216,8 @@ fn a_bag_written_out_of_order_is_read_in_log_time_order() {
     assert_eq!(stamps.len() as u64, original.messages().count() as u64);
     assert!(stamps.is_sorted(), "messages not in log-time order");
 
-    let run = |bag: &Bag| {
-        replay(
-            bag,
-            &Topics::default(),
-            &[Method::Pdr],
-            &Params::default(),
-            None,
-            &mut |_| ControlFlow::Continue(()),
-        )
-        .unwrap()
-    };
-    let (want, got) = (run(&original), run(&bag));
+    let want = common::replay_default(&original, Method::Pdr);
+    let got = common::replay_default(&bag, Method::Pdr);
     assert_eq!(got.counters.out_of_order, 0);
     assert_eq!(got.counters, want.counters);
     assert_eq!(got.runs, want.runs);
@@ -246,15 +233,7 @@ fn an_out_of_order_bag_cut_short_is_read_as_written_and_its_late_samples_dropped
     let bytes = std::fs::read(&scrambled).unwrap();
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 9 / 10]).unwrap();
-    let result = replay(
-        &Bag::open(&cut).unwrap(),
-        &Topics::default(),
-        &[Method::Pdr],
-        &Params::default(),
-        None,
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap();
+    let result = common::replay_default(&Bag::open(&cut).unwrap(), Method::Pdr);
     assert!(result.stopped.is_some());
     // Swapped neighbours: about one IMU sample in two comes after a later one.
     let c = result.counters;

@@ -102,15 +102,7 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
 #[test]
 fn zero_method_velocity_error_is_the_ground_truth_speed() {
     let bag = Bag::open(&common::val_bags()[1]).unwrap();
-    let r = replay(
-        &bag,
-        &Topics::default(),
-        &[Method::Zero],
-        &Params::default(),
-        None,
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap();
+    let r = common::replay_default(&bag, Method::Zero);
     let gt = r.ground_truth.as_ref().unwrap();
     let estimates = &r.runs[0].1;
     let e = evaluate(estimates, gt, &EvalConfig::default()).unwrap();

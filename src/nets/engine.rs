@@ -226,6 +226,13 @@ impl Conv {
         self.forward_into(x, &mut out.data, None, relu, cx);
         out
     }
+
+    /// A residual block's last convolution: `relu(conv(x) + residual)`.
+    fn forward_residual(&self, x: View<'_>, residual: &[f32], cx: &mut Cx) -> Act {
+        let mut out = Act::zeros(self.channels_out, x.batch, self.out_len(x.len));
+        self.forward_into(x, &mut out.data, Some(residual), true, cx);
+        out
+    }
 }
 
 /// `y[b][out] = x[b][in] * W[in][out] + bias` (burn's layout of a Linear's weight).
@@ -424,11 +431,8 @@ impl Bottle2neck {
             Some(stride) => avg_pool(last, stride, tail),
             None => tail.copy_from_slice(last.data),
         }
-        let mut out = Act::zeros(self.expand.channels_out, x.batch, lout);
         let residual = identity.as_ref().map_or(&x.data, |a| &a.data);
-        self.expand
-            .forward_into(cat.view(), &mut out.data, Some(residual), true, cx);
-        out
+        self.expand.forward_residual(cat.view(), residual, cx)
     }
 }
 
@@ -495,11 +499,8 @@ impl BasicBlock {
             .as_ref()
             .map(|d| d.forward(x.view(), false, cx));
         let y = self.conv1.forward(x.view(), true, cx);
-        let mut out = Act::zeros(self.conv2.channels_out, y.batch, y.len);
         let residual = identity.as_ref().map_or(&x.data, |a| &a.data);
-        self.conv2
-            .forward_into(y.view(), &mut out.data, Some(residual), true, cx);
-        out
+        self.conv2.forward_residual(y.view(), residual, cx)
     }
 }
 

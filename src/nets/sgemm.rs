@@ -344,36 +344,22 @@ mod avx512 {
                 let b2 = _mm512_loadu_ps(row.add(32));
                 let b3 = _mm512_loadu_ps(row.add(48));
                 let col = a.add(kk * MR);
-                let a0 = _mm512_set1_ps(*col.add(0));
-                c00 = _mm512_fmadd_ps(a0, b0, c00);
-                c01 = _mm512_fmadd_ps(a0, b1, c01);
-                c02 = _mm512_fmadd_ps(a0, b2, c02);
-                c03 = _mm512_fmadd_ps(a0, b3, c03);
-                let a1 = _mm512_set1_ps(*col.add(1));
-                c10 = _mm512_fmadd_ps(a1, b0, c10);
-                c11 = _mm512_fmadd_ps(a1, b1, c11);
-                c12 = _mm512_fmadd_ps(a1, b2, c12);
-                c13 = _mm512_fmadd_ps(a1, b3, c13);
-                let a2 = _mm512_set1_ps(*col.add(2));
-                c20 = _mm512_fmadd_ps(a2, b0, c20);
-                c21 = _mm512_fmadd_ps(a2, b1, c21);
-                c22 = _mm512_fmadd_ps(a2, b2, c22);
-                c23 = _mm512_fmadd_ps(a2, b3, c23);
-                let a3 = _mm512_set1_ps(*col.add(3));
-                c30 = _mm512_fmadd_ps(a3, b0, c30);
-                c31 = _mm512_fmadd_ps(a3, b1, c31);
-                c32 = _mm512_fmadd_ps(a3, b2, c32);
-                c33 = _mm512_fmadd_ps(a3, b3, c33);
-                let a4 = _mm512_set1_ps(*col.add(4));
-                c40 = _mm512_fmadd_ps(a4, b0, c40);
-                c41 = _mm512_fmadd_ps(a4, b1, c41);
-                c42 = _mm512_fmadd_ps(a4, b2, c42);
-                c43 = _mm512_fmadd_ps(a4, b3, c43);
-                let a5 = _mm512_set1_ps(*col.add(5));
-                c50 = _mm512_fmadd_ps(a5, b0, c50);
-                c51 = _mm512_fmadd_ps(a5, b1, c51);
-                c52 = _mm512_fmadd_ps(a5, b2, c52);
-                c53 = _mm512_fmadd_ps(a5, b3, c53);
+                // One row of the tile: broadcast A's value, four multiply-adds.
+                macro_rules! fma_row {
+                    ($a:expr, $c0:ident, $c1:ident, $c2:ident, $c3:ident) => {
+                        let av = _mm512_set1_ps($a);
+                        $c0 = _mm512_fmadd_ps(av, b0, $c0);
+                        $c1 = _mm512_fmadd_ps(av, b1, $c1);
+                        $c2 = _mm512_fmadd_ps(av, b2, $c2);
+                        $c3 = _mm512_fmadd_ps(av, b3, $c3);
+                    };
+                }
+                fma_row!(*col.add(0), c00, c01, c02, c03);
+                fma_row!(*col.add(1), c10, c11, c12, c13);
+                fma_row!(*col.add(2), c20, c21, c22, c23);
+                fma_row!(*col.add(3), c30, c31, c32, c33);
+                fma_row!(*col.add(4), c40, c41, c42, c43);
+                fma_row!(*col.add(5), c50, c51, c52, c53);
             }
         }
         let acc = [

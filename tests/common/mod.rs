@@ -74,3 +74,19 @@ pub fn python_script(name: &str) -> PathBuf {
         .join("tests/python")
         .join(name)
 }
+
+/// Replays `bag` with one method and the default topics and parameters, writing nothing.
+pub fn replay_default(
+    bag: &inertial_odometry::bag::Bag,
+    method: inertial_odometry::velocity::Method,
+) -> inertial_odometry::replay::ReplayResult {
+    inertial_odometry::replay::replay(
+        bag,
+        &inertial_odometry::replay::Topics::default(),
+        &[method],
+        &inertial_odometry::params::Params::default(),
+        None,
+        &mut |_| std::ops::ControlFlow::Continue(()),
+    )
+    .expect("replay")
+}
