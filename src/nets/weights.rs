@@ -131,13 +131,16 @@ pub fn load(
             expected: expected.into(),
         });
     }
+    // Loaded as stored (f16), then cast: `DTypePolicy::CastToModule` reads each parameter's
+    // dtype by materialising it, so the network was first initialised at random, 40 % of a
+    // paper-net replay's start-up.
     let record = ModuleRecord::load(path)
         .map_err(|e| invalid(path, e))?
-        .with_dtype_policy(DTypePolicy::CastToModule);
+        .with_dtype_policy(DTypePolicy::FromRecord);
     let net = info
         .architecture
         .init(device)
         .try_load_record(record)
         .map_err(|e| invalid(path, format!("does not match its architecture: {e}")))?;
-    Ok((net, info))
+    Ok((net.map(&mut Cast(DType::F32)), info))
 }
