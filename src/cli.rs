@@ -151,6 +151,10 @@ pub struct TrainArgs {
     /// CBAM placement of the paper's network (Table I ablation): p1, p2, p3 or p4.
     #[arg(long, default_value = "p4")]
     pub cbam: String,
+    /// Start from these weights (e.g. params/ronin-resnet.bpk) instead of a random
+    /// initialisation: fine-tuning. Its architecture must be this run's.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -663,6 +667,7 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         val_stride: args.val_stride,
         seed: args.seed,
         pipeline: crate::pipeline::PipelineConfig::default(),
+        init: args.init.clone(),
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

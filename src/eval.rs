@@ -107,9 +107,14 @@ pub struct Metrics {
     pub rte: f64,
     /// Relative trajectory error over `rte_short_horizon`, m.
     pub rte_short: f64,
-    /// RMSE of window velocities against ground truth, m/s (`NaN` if no window has ground truth
-    /// at both ends).
+    /// RMSE of window velocities against ground truth, m/s, after the RoNIN alignment (`NaN` if
+    /// no window has ground truth at both ends).
     pub vel_rmse: f64,
+    /// The same in each window's own frame: the ground-truth velocity turned by the yaw between
+    /// the mocap and the window's orientation at its centre. This is the networks' training
+    /// target and the heading the published twist is in, so the orientation source's yaw drift
+    /// since the alignment does not count (`NaN` where no window has ground truth).
+    pub vel_rmse_window: f64,
     /// Horizontal path length of the scored estimate and of the ground truth at the same
     /// frames, m (their ratio shows a scale error).
     pub length: f64,
@@ -213,26 +218,35 @@ pub fn evaluate(
         / n as f64)
         .sqrt();
     let frames_for = |seconds: f64| ((seconds * rate).round() as usize).max(1);
-    let velocity_errors: Vec<f64> = estimates
+    let rms = |errors: &[f64]| {
+        if errors.is_empty() {
+            f64::NAN
+        } else {
+            (errors.iter().sum::<f64>() / errors.len() as f64).sqrt()
+        }
+    };
+    let (aligned, own): (Vec<f64>, Vec<f64>) = estimates
         .iter()
         .filter_map(|e| {
             let a = gt.position_at(e.window_first_ns)?;
             let b = gt.position_at(e.window_last_ns)?;
+            let q = gt.orientation_at(e.stamp_ns)?;
             let dt = (e.window_last_ns - e.window_first_ns) as f64 * 1e-9;
-            Some((r * e.velocity - (b - a) / dt).norm_squared())
+            let truth = (b - a) / dt;
+            let to_window = Rotation2::new(-yaw(&(q * e.orientation.inverse())));
+            Some((
+                (r * e.velocity - truth).norm_squared(),
+                (e.velocity - to_window * truth).norm_squared(),
+            ))
         })
-        .collect();
-    let vel_rmse = if velocity_errors.is_empty() {
-        f64::NAN
-    } else {
-        (velocity_errors.iter().sum::<f64>() / velocity_errors.len() as f64).sqrt()
-    };
+        .unzip();
     Ok(Evaluation {
         metrics: Metrics {
             ate,
             rte: relative_error(&est, &truth, frames_for(config.rte_horizon)),
             rte_short: relative_error(&est, &truth, frames_for(config.rte_short_horizon)),
-            vel_rmse,
+            vel_rmse: rms(&aligned),
+            vel_rmse_window: rms(&own),
             length: path_length(&est),
             gt_length: path_length(&truth),
             frames: n,
@@ -300,7 +314,7 @@ mod tests {
         let e = evaluate(&estimates(119.0, 1.0), &gt, &EvalConfig::default()).unwrap();
         assert!(e.metrics.ate < 1e-9, "{:?}", e.metrics);
         assert!(e.metrics.rte < 1e-9 && e.metrics.rte_short < 1e-9);
-        assert!(e.metrics.vel_rmse < 1e-9);
+        assert!(e.metrics.vel_rmse < 1e-9 && e.metrics.vel_rmse_window < 1e-9);
     }
 
     #[test]
@@ -311,6 +325,7 @@ mod tests {
         assert!((e.metrics.rte - 60.0).abs() < 1e-6, "{:?}", e.metrics);
         assert!((e.metrics.rte_short - 10.0).abs() < 1e-6);
         assert!((e.metrics.vel_rmse - 1.0).abs() < 1e-9);
+        assert!((e.metrics.vel_rmse_window - 1.0).abs() < 1e-9);
     }
 
     #[test]

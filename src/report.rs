@@ -33,18 +33,21 @@ fn short_key(config: &EvalConfig) -> String {
 }
 
 /// Metric columns in table order: (JSON key, header).
-fn columns(short: &str) -> [(String, String); 4] {
+fn columns(short: &str) -> [(String, String); COLUMNS] {
     [
         ("ate".into(), "ATE m".into()),
         ("rte".into(), "RTE m".into()),
         (short.to_string(), format!("{short} m")),
         ("vel_rmse".into(), "vel RMSE m/s".into()),
+        ("vel_rmse_window".into(), "window vel m/s".into()),
     ]
 }
 
+const COLUMNS: usize = 5;
+
 /// A row's values in column order.
-fn metric_values(m: &Metrics) -> [f64; 4] {
-    [m.ate, m.rte, m.rte_short, m.vel_rmse]
+fn metric_values(m: &Metrics) -> [f64; COLUMNS] {
+    [m.ate, m.rte, m.rte_short, m.vel_rmse, m.vel_rmse_window]
 }
 
 /// Methods in first-seen order.
@@ -63,13 +66,13 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
     let width = rows.iter().map(|r| r.bag.len()).max().unwrap_or(3).max(3);
     let mut out = format!("{:<width$}  {:<12}", "bag", "method");
     for (_, h) in columns(&short) {
-        out.push_str(&format!("  {h:>13}"));
+        out.push_str(&format!("  {h:>14}"));
     }
     out.push('\n');
     for r in rows {
         out.push_str(&format!("{:<width$}  {:<12}", r.bag, r.method));
         for v in metric_values(&r.metrics) {
-            out.push_str(&format!("  {v:>13.3}"));
+            out.push_str(&format!("  {v:>14.3}"));
         }
         out.push('\n');
     }
@@ -91,7 +94,7 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
     out.push('\n');
     for method in methods(rows) {
         out.push_str(&format!("{method:<12}"));
-        for i in 0..4 {
+        for i in 0..COLUMNS {
             let v = values(rows, method, i);
             out.push_str(&format!(
                 "  {:>17}",
@@ -113,16 +116,16 @@ fn improvement(rows: &[Row], short: &str) -> String {
         return String::new();
     }
     let mut out = format!("\n{PAPER} improvement over (mean, %)\n{:<12}", "baseline");
-    for h in ["ATE", "RTE", short, "vel RMSE"] {
-        out.push_str(&format!("  {h:>9}"));
+    for h in ["ATE", "RTE", short, "vel RMSE", "window vel"] {
+        out.push_str(&format!("  {h:>10}"));
     }
     out.push('\n');
     for method in all.into_iter().filter(|m| *m != PAPER) {
         out.push_str(&format!("{method:<12}"));
-        for i in 0..4 {
+        for i in 0..COLUMNS {
             let base = mean(&values(rows, method, i));
             let ours = mean(&values(rows, PAPER, i));
-            out.push_str(&format!("  {:>8.1}%", (base - ours) / base * 100.0));
+            out.push_str(&format!("  {:>9.1}%", (base - ours) / base * 100.0));
         }
         out.push('\n');
     }
@@ -196,6 +199,7 @@ mod tests {
                 rte: 2.0 * ate,
                 rte_short: 0.5,
                 vel_rmse: f64::NAN,
+                vel_rmse_window: 0.25,
                 length: 3.0,
                 gt_length: 4.0,
                 frames: 10,
@@ -218,6 +222,7 @@ mod tests {
         assert_eq!(s["ate_median"], 2.0);
         assert_eq!(s["rte_10s_mean"], 0.5);
         assert!(s["vel_rmse_mean"].is_null());
+        assert_eq!(s["vel_rmse_window_median"], 0.25);
         assert_eq!(j["bags"][2]["rte"], 12.0);
         let t = text(&rows, &EvalConfig::default());
         assert!(t.contains("summary over 3 bags"), "{t}");

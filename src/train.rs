@@ -19,8 +19,9 @@ use serde::{Deserialize, Serialize};
 use crate::bag::BagError;
 use crate::dataset::{Sequence, WindowRef};
 use crate::eval::{EvalConfig, evaluate};
+use crate::nets::engine::{Act, FastNet};
 use crate::nets::weights::{self, Architecture, VelocityError, WeightsError, WeightsInfo};
-use crate::nets::{VelocityNet, inference_device, training_device};
+use crate::nets::{VelocityNet, training_device};
 use crate::pipeline::PipelineConfig;
 use crate::replay::Topics;
 use crate::rng::Rng;
@@ -43,6 +44,9 @@ pub struct TrainConfig {
     pub val_stride: usize,
     pub seed: u64,
     pub pipeline: PipelineConfig,
+    /// Weights to start from (fine-tuning) instead of a random initialisation.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -207,36 +211,34 @@ fn draw_epoch(
         .collect()
 }
 
-/// Runs a network over every `stride`-th window of each sequence, in batches: predicted
-/// velocities per sequence (window order).
+/// Runs a network over every `stride`-th window of each sequence, in batches, through the
+/// inference engine replay uses: predicted velocities per sequence (window order).
 pub fn predict(
-    net: &VelocityNet,
+    net: &FastNet,
     sequences: &[Sequence],
     windows: &[Vec<usize>],
     config: &PipelineConfig,
-    device: &Device,
 ) -> Vec<Vec<Vector2<f64>>> {
     const BATCH: usize = 256;
+    let n = config.window;
+    let mut one = Vec::with_capacity(6 * n);
     sequences
         .iter()
         .zip(windows)
-        .enumerate()
-        .map(|(i, (_, starts))| {
+        .map(|(s, starts)| {
             let mut out = Vec::with_capacity(starts.len());
             for chunk in starts.chunks(BATCH) {
-                let draws: Vec<Draw> = chunk
-                    .iter()
-                    .map(|&start| Draw {
-                        window: WindowRef { sequence: i, start },
-                        yaw: 0.0,
-                    })
-                    .collect();
-                let (x, _) = batch_tensors(sequences, &draws, config, device);
-                let v = net
-                    .forward(x)
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap_or_default();
+                // The engine's layout: channel-major, each window's series side by side.
+                let mut x = Act::zeros(6, chunk.len(), n);
+                for (w, &start) in chunk.iter().enumerate() {
+                    one.clear();
+                    s.write_input(start, n, 0.0, &mut one);
+                    for (ch, series) in one.chunks_exact(n).enumerate() {
+                        let at = (ch * chunk.len() + w) * n;
+                        x.data[at..at + n].copy_from_slice(series);
+                    }
+                }
+                let v = net.forward(&x);
                 out.extend(v.chunks(2).map(|p| Vector2::new(p[0] as f64, p[1] as f64)));
             }
             out
@@ -258,9 +260,8 @@ fn validate(
     windows: &[Vec<usize>],
     config: &TrainConfig,
 ) -> Validation {
-    let device = inference_device();
-    let net = net.valid().to_device(&device);
-    let predictions = predict(&net, sequences, windows, &config.pipeline, &device);
+    let net = FastNet::from(&net.valid().fold());
+    let predictions = predict(&net, sequences, windows, &config.pipeline);
     let p = &config.pipeline;
     let period = (1e9 / p.rate_hz).round() as i64;
     let (mut sq, mut sx, mut sy, mut n) = (0.0, 0.0, 0.0, 0usize);
@@ -332,13 +333,7 @@ pub fn train(
             )));
         }
         state.config.epochs = config.epochs;
-        let record = burn::store::ModuleRecord::load(&files.model)
-            .map_err(|e| checkpoint_error(&files.model, e))?;
-        let net = config
-            .architecture
-            .init(&device)
-            .try_load_record(record)
-            .map_err(|e| checkpoint_error(&files.model, e))?;
+        let net = load_net(&config.architecture, &files.model, &device)?;
         let optim_record = OptimizerRecord::load(&files.optimizer)
             .map_err(|e| checkpoint_error(&files.optimizer, e))?;
         let optim = AdamConfig::new().init().load_record(optim_record);
@@ -362,11 +357,14 @@ pub fn train(
             history: Vec::new(),
             seconds: 0.0,
         };
-        (
-            config.architecture.init(&device),
-            AdamConfig::new().init(),
-            state,
-        )
+        let net = match &config.init {
+            Some(path) => {
+                log(&format!("starting from {}", path.display()));
+                weights::load_trainable(path, &config.architecture)?
+            }
+            None => config.architecture.init(&device),
+        };
+        (net, AdamConfig::new().init(), state)
     };
     let train_seqs = load_sequences(&config.train_dir, &config.pipeline, log)?;
     let val_seqs = load_sequences(&config.val_dir, &config.pipeline, log)?;
@@ -468,6 +466,20 @@ pub fn train(
         save_checkpoint(&files, &net, &optim, &state)?;
     }
     Ok(state)
+}
+
+/// A network of `architecture` with the tensors of `path` (a checkpoint or weights file, cast to
+/// the module's f32), on the training device.
+fn load_net(
+    architecture: &Architecture,
+    path: &Path,
+    device: &Device,
+) -> Result<VelocityNet, TrainError> {
+    let record = burn::store::ModuleRecord::load(path).map_err(|e| checkpoint_error(path, e))?;
+    architecture
+        .init(device)
+        .try_load_record(record)
+        .map_err(|e| checkpoint_error(path, e))
 }
 
 fn save_checkpoint(

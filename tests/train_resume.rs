@@ -43,6 +43,7 @@ fn config(root: &Path) -> TrainConfig {
         val_stride: 400,
         seed: 7,
         pipeline: PipelineConfig::default(),
+        init: None,
     }
 }
 
@@ -103,4 +104,54 @@ fn stopped_and_resumed_run_equals_an_uninterrupted_one() {
         &mut |_, _| {},
     );
     assert!(err.unwrap_err().to_string().contains("other settings"));
+}
+
+#[test]
+fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
+    let root = tempfile::tempdir().unwrap();
+    let mut config = config(root.path());
+    config.epochs = 1;
+    config.learning_rate = 0.0;
+    let shipped =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("params/ronin-resnet.bpk");
+    let train_loss = |config: &TrainConfig, dir: &str| {
+        run(config, &root.path().join(dir), false, None).history[0].train_loss
+    };
+    let random = train_loss(&config, "random");
+    let tuned = TrainConfig {
+        init: Some(shipped.clone()),
+        ..config.clone()
+    };
+    // With a zero learning rate the loss is that of the shipped weights (in training mode, on a
+    // bag they were trained on): far below a random network's.
+    let frozen = train_loss(&tuned, "frozen");
+    assert!(frozen < 0.5 * random, "{frozen} vs random {random}");
+    // With a learning rate the parameters move: batches after the first see other weights.
+    let moving = train_loss(
+        &TrainConfig {
+            learning_rate: 1e-4,
+            ..tuned.clone()
+        },
+        "moving",
+    );
+    assert!((moving - frozen).abs() > 1e-7, "{moving} vs {frozen}");
+    // Weights of another architecture are refused with the file named.
+    let other = TrainConfig {
+        init: Some(shipped.with_file_name("res2net-cbam.bpk")),
+        ..config
+    };
+    let err = train(
+        &other,
+        &root.path().join("other"),
+        false,
+        Arc::new(AtomicBool::new(false)),
+        &mut |_| {},
+        &mut |_, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("res2net-cbam.bpk") && err.contains("ronin-resnet"),
+        "{err}"
+    );
 }

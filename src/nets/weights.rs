@@ -88,6 +88,15 @@ impl ModuleMapper for Cast {
     }
 }
 
+/// Makes every parameter a gradient-tracked leaf again (running statistics stay buffers).
+struct Trainable;
+
+impl ModuleMapper for Trainable {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        param.set_require_grad(true)
+    }
+}
+
 fn invalid(path: &Path, message: impl ToString) -> WeightsError {
     WeightsError::Invalid {
         path: path.to_path_buf(),
@@ -143,4 +152,23 @@ pub fn load(
         .try_load_record(record)
         .map_err(|e| invalid(path, format!("does not match its architecture: {e}")))?;
     Ok((net.map(&mut Cast(DType::F32)), info))
+}
+
+/// Loads weights of exactly `architecture` for training on from them (fine-tuning): loaded and
+/// cast on the inference device, then moved to the training device with every parameter tracked.
+pub fn load_trainable(
+    path: &Path,
+    architecture: &Architecture,
+) -> Result<VelocityNet, WeightsError> {
+    let (net, info) = load(path, architecture.name(), &super::inference_device())?;
+    if info.architecture != *architecture {
+        return Err(invalid(
+            path,
+            format!(
+                "a {} of another configuration than the one asked for",
+                architecture.name()
+            ),
+        ));
+    }
+    Ok(net.train().map(&mut Trainable))
 }
