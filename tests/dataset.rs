@@ -37,6 +37,8 @@ fn perfect_velocities_reproduce_the_ground_truth() {
         // What remains is the game rotation vector's yaw drift against RoNIN's single alignment
         // at the first output (tens of degrees over two minutes in some of these bags).
         // Window means smooth the phone's sway out of the path, and little else.
+        // In each window's own frame nothing is left but interpolation: eval and targets agree.
+        assert!(m.vel_rmse_window < 0.02, "{}: {m:?}", s.name);
         let ratio = m.length / m.gt_length;
         assert!((0.8..=1.0).contains(&ratio), "{}: {m:?}", s.name);
         // The game rotation vector of Jakob_Nexus5_Dist_Texting turns ~110 degrees against the
