@@ -2,7 +2,7 @@
 //! burn's CPU backends; batch-1 latency (median, p99) and batch-64 throughput. Thread count is the
 //! environment's (`RAYON_NUM_THREADS=1` for one core).
 //!
-//! `cargo bench --bench networks [-- --quick] [-- ndarray] [-- train]`: burn-ndarray is slow
+//! `cargo bench --bench networks [-- --quick] [-- engine] [-- ndarray] [-- train]`: burn-ndarray is slow
 //! enough (about 0.3 s per paper-net window) that it only runs when asked; `train` times one
 //! training step per network instead (batch 128, MSE, Adam: what `train` does per batch) on
 //! `nets::training_device()`.
@@ -121,7 +121,12 @@ fn main() {
         }
         return;
     }
-    let mut backends = vec![("burn-flex", Device::flex())];
+    // `engine`: the engine's rows only (quick iterations on its kernels).
+    let mut backends = if args.iter().any(|a| a == "engine") {
+        Vec::new()
+    } else {
+        vec![("burn-flex", Device::flex())]
+    };
     if args.iter().any(|a| a == "ndarray") {
         backends.push(("burn-ndarray", Device::ndarray()));
     }
