@@ -14,6 +14,10 @@ use inertial_odometry::nets::{RoninResNetConfig, inference_device};
 use inertial_odometry::pipeline::PipelineConfig;
 use inertial_odometry::train::{TrainConfig, TrainState, train};
 
+/// Training draws dropout masks and initial weights from the device's one random stream, which
+/// a second training in the same process would interleave with: the tests take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn link(bag: &Path, dir: &Path) {
     std::fs::create_dir_all(dir).unwrap();
     std::os::unix::fs::symlink(bag, dir.join(bag.file_name().unwrap())).unwrap();
@@ -62,6 +66,7 @@ fn run(config: &TrainConfig, out: &Path, resume: bool, stop_after: Option<usize>
 
 #[test]
 fn stopped_and_resumed_run_equals_an_uninterrupted_one() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let root = tempfile::tempdir().unwrap();
     let config = config(root.path());
     let straight = run(&config, &root.path().join("a"), false, None);
@@ -108,6 +113,7 @@ fn stopped_and_resumed_run_equals_an_uninterrupted_one() {
 
 #[test]
 fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let root = tempfile::tempdir().unwrap();
     let mut config = config(root.path());
     config.epochs = 1;
