@@ -425,9 +425,11 @@ pub fn replay(
         gt_poses: Vec::new(),
         imu_span: None,
         fresh: Vec::new(),
-        keep_estimates: bag
-            .topics()
-            .is_none_or(|t| t.iter().any(|t| t.name == topics.ground_truth)),
+        // A ground-truth topic the summary counts no message on will score nothing either.
+        keep_estimates: bag.topics().is_none_or(|t| {
+            t.iter()
+                .any(|t| t.name == topics.ground_truth && t.count != Some(0))
+        }),
     };
     let mut stopped = None;
     let mut interrupted = false;
