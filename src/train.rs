@@ -228,18 +228,13 @@ pub fn predict(
         .map(|(s, starts)| {
             let mut out = Vec::with_capacity(starts.len());
             for chunk in starts.chunks(BATCH) {
-                // The engine's layout: channel-major, each window's series side by side.
                 let mut x = Act::zeros(6, chunk.len(), n);
                 for (w, &start) in chunk.iter().enumerate() {
                     one.clear();
                     s.write_input(start, n, 0.0, &mut one);
-                    for (ch, series) in one.chunks_exact(n).enumerate() {
-                        let at = (ch * chunk.len() + w) * n;
-                        x.data[at..at + n].copy_from_slice(series);
-                    }
+                    x.set_window(w, &one);
                 }
-                let v = net.forward(&x);
-                out.extend(v.chunks(2).map(|p| Vector2::new(p[0] as f64, p[1] as f64)));
+                out.extend(net.velocities(&x));
             }
             out
         })

@@ -40,6 +40,16 @@ impl Act {
         }
     }
 
+    /// Writes window `w`, given channel-major (`channels` series of `len` values), into its
+    /// place in the layout.
+    pub fn set_window(&mut self, w: usize, channel_major: &[f32]) {
+        let (batch, len) = (self.batch, self.len);
+        for (ch, series) in channel_major.chunks_exact(len).enumerate() {
+            let at = (ch * batch + w) * len;
+            self.data[at..at + len].copy_from_slice(series);
+        }
+    }
+
     fn row_len(&self) -> usize {
         self.batch * self.len
     }
@@ -578,6 +588,12 @@ impl FastNet {
             .map(|share| self.run(share, &mut Cx::new(false)))
             .collect();
         outs.concat()
+    }
+
+    /// [`forward`](FastNet::forward) as one velocity per window.
+    pub fn velocities(&self, x: &Act) -> impl Iterator<Item = nalgebra::Vector2<f64>> + use<> {
+        let v = self.forward(x);
+        (0..v.len() / 2).map(move |i| nalgebra::Vector2::new(v[2 * i] as f64, v[2 * i + 1] as f64))
     }
 
     fn run(&self, x: &Act, cx: &mut Cx) -> Vec<f32> {

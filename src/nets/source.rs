@@ -42,17 +42,16 @@ impl VelocitySource for NetworkSource {
         let Some(n) = windows.first().map(|w| w.samples.len()) else {
             return;
         };
-        // The engine's layout: channel-major, each window's series side by side.
         let mut x = Act::zeros(6, windows.len(), n);
-        for (ch, row) in x.data.chunks_exact_mut(windows.len() * n).enumerate() {
-            for (w, dst) in windows.iter().zip(row.chunks_exact_mut(n)) {
-                for (d, s) in dst.iter_mut().zip(w.samples) {
-                    *d = s.channels()[ch] as f32;
-                }
+        let mut one = Vec::with_capacity(6 * n);
+        for (w, window) in windows.iter().enumerate() {
+            one.clear();
+            for ch in 0..6 {
+                one.extend(window.samples.iter().map(|s| s.channels()[ch] as f32));
             }
+            x.set_window(w, &one);
         }
-        let v = self.net.forward(&x);
-        out.extend(v.chunks(2).map(|p| Vector2::new(p[0] as f64, p[1] as f64)));
+        out.extend(self.net.velocities(&x));
     }
 
     fn measured_rmse(&self) -> Option<f64> {
