@@ -164,8 +164,8 @@ fn main() {
     if quick {
         return;
     }
-    // Scoring keeps both trajectories (ATE needs all of them): the IMU-only bags show the
-    // pipeline and the output bag alone.
+    // Scored bags add the streaming scorer; the IMU-only bags show the pipeline and the output
+    // bag alone.
     println!("peak RSS against bag length (ronin-resnet, the default method):");
     println!("| bag | ground truth (scored) | IMU time | wall | peak RSS |");
     println!("| --- | --- | --- | --- | --- |");

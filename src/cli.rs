@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::bag::{Bag, BagError};
-use crate::eval::{EvalConfig, EvalError, evaluate, tum};
+use crate::eval::{EvalConfig, EvalError, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
@@ -17,7 +17,7 @@ use crate::node::environment::Environment;
 use crate::node::{self, NodeError};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::plot::{self, PlotError};
-use crate::replay::{OutputOptions, ReplayError, ReplayResult, Topics, replay};
+use crate::replay::{OutputOptions, ReplayError, ReplayResult, Scoring, Topics, replay};
 use crate::report::{self, Row};
 use crate::ros_args::RosArgs;
 use crate::sim::carry::{CarryMode, UnknownCarryMode};
@@ -271,13 +271,18 @@ fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
     Ok(params)
 }
 
-fn eval_config(common: &Common) -> Result<EvalConfig, CliError> {
+/// Frames are kept only for the TUM files and plots that need them.
+fn scoring(common: &Common) -> Result<Scoring, CliError> {
     if !(common.rte_horizon.is_finite() && common.rte_horizon > 0.0) {
         return Err(CliError::Usage("--rte-horizon must be > 0".into()));
     }
-    Ok(EvalConfig {
-        rte_short_horizon: common.rte_horizon,
-        ..EvalConfig::default()
+    Ok(Scoring {
+        config: EvalConfig {
+            rte_short_horizon: common.rte_horizon,
+            ..EvalConfig::default()
+        },
+        keep_frames: common.tum.is_some() || common.plot.is_some(),
+        keep_estimates: false,
     })
 }
 
@@ -312,19 +317,16 @@ fn write_file(path: &Path, text: &str) -> Result<(), CliError> {
     })
 }
 
-/// Scores a replay's runs; writes TUM files and the trajectory plot when asked.
-fn score(
-    result: &ReplayResult,
-    config: &EvalConfig,
-    common: &Common,
-) -> Result<Vec<Row>, CliError> {
-    let Some(gt) = &result.ground_truth else {
-        return Ok(Vec::new());
-    };
+/// A replay's scores as rows; writes TUM files and the trajectory plot when asked.
+fn score(result: ReplayResult, common: &Common) -> Result<Vec<Row>, CliError> {
     let mut rows = Vec::new();
     let mut runs = Vec::new();
-    for (method, estimates) in &result.runs {
-        let e = evaluate(estimates, gt, config).map_err(|source| CliError::Eval {
+    for run in result.runs {
+        let Some(evaluation) = run.evaluation else {
+            continue;
+        };
+        let method = run.method;
+        let e = evaluation.map_err(|source| CliError::Eval {
             bag: result.bag.clone(),
             source,
         })?;
@@ -346,7 +348,9 @@ fn score(
             frames: e.frames,
         });
     }
-    if let Some(dir) = &common.plot {
+    if let Some(dir) = &common.plot
+        && !runs.is_empty()
+    {
         let path = dir.join(format!("{}.trajectory.svg", result.bag));
         create_dir(dir)?;
         plot::trajectories(&result.bag, &runs, &path)?;
@@ -411,7 +415,7 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
         Some(m) => m.parse()?,
         None => params.method().map_err(CliError::Usage)?,
     };
-    let config = eval_config(&args.common)?;
+    let scoring = scoring(&args.common)?;
     let bag = Bag::open(&args.bag)?;
     let output = args
         .out
@@ -419,11 +423,12 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
         .map(|p| OutputOptions::new(p, args.overwrite));
     let bar = spinner(bag.name());
     let interrupt = interrupt_flag();
-    let result = replay(
+    let mut result = replay(
         &bag,
         &topics(&args.common),
         &[method],
         &params,
+        &scoring,
         output.as_ref(),
         &mut |n| {
             bar.set_position(n);
@@ -435,21 +440,22 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     if let Some(path) = &result.output {
         eprintln!("wrote {}", path.display());
     }
-    if result.ground_truth.is_none() {
+    if result.ground_truth_poses == 0 {
         eprintln!(
             "{}: no ground truth on {}: not scored",
             result.bag, args.common.gt_topic
         );
     }
-    let rows = score(&result, &config, &args.common)?;
+    let (interrupted, stopped) = (result.interrupted, result.stopped.take());
+    let rows = score(result, &args.common)?;
     if !rows.is_empty() {
-        emit(&rows, &config, &args.common)?;
+        emit(&rows, &scoring.config, &args.common)?;
     }
-    if result.interrupted {
+    if interrupted {
         return Err(CliError::Interrupted);
     }
     // What was read is scored and written above; the damage is the one error reported.
-    result.stopped.map_or(Ok(()), |e| Err(e.into()))
+    stopped.map_or(Ok(()), |e| Err(e.into()))
 }
 
 /// Set by the first SIGINT/SIGTERM of a replay or eval, which then stop reading and finish what
@@ -501,7 +507,7 @@ pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
 pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     let params = params(&args.common, ros)?;
     let methods = parse_methods(&args.method)?;
-    let config = eval_config(&args.common)?;
+    let scoring = scoring(&args.common)?;
     let bags = find_bags(&args.dir)?;
     if bags.is_empty() {
         return Err(CliError::NoBags(args.dir.clone()));
@@ -529,9 +535,15 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
                         break;
                     }
                     let r = Bag::open(path).map_err(ReplayError::from).and_then(|bag| {
-                        replay(&bag, &topics, &methods, &params, None, &mut |_| {
-                            checked(&interrupt)
-                        })
+                        replay(
+                            &bag,
+                            &topics,
+                            &methods,
+                            &params,
+                            &scoring,
+                            None,
+                            &mut |_| checked(&interrupt),
+                        )
                     });
                     bar.inc(1);
                     if let Ok(mut all) = results.lock() {
@@ -552,15 +564,15 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
             eprintln!("error: {e}");
             incomplete += 1;
         }
-        if r.ground_truth.is_none() {
+        if r.ground_truth_poses == 0 {
             return Err(CliError::Usage(format!(
                 "{}: no ground truth on {}",
                 r.bag, topics.ground_truth
             )));
         }
-        rows.extend(score(&r, &config, &args.common)?);
+        rows.extend(score(r, &args.common)?);
     }
-    emit(&rows, &config, &args.common)?;
+    emit(&rows, &scoring.config, &args.common)?;
     if interrupt.load(Ordering::Relaxed) {
         return Err(CliError::Interrupted);
     }

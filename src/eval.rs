@@ -5,6 +5,11 @@
 //! ground truth exists: ATE, RTE over a long and a short horizon (Euclidean norm; RoNIN's
 //! short-sequence rule), and the RMSE of each window's velocity against the ground-truth window
 //! velocity.
+//!
+//! [`Scorer`] does it as the estimates and the ground truth stream by, in memory that does not
+//! grow with the recording, so an hour-long replay is scored as it is read.
+
+use std::collections::VecDeque;
 
 use nalgebra::{Rotation2, UnitQuaternion, Vector2, Vector3};
 use serde::Serialize;
@@ -23,7 +28,7 @@ pub struct GtPose {
 /// Ground-truth track, interpolated between samples no further apart than `max_gap`.
 #[derive(Debug, Clone)]
 pub struct GroundTruth {
-    poses: Vec<GtPose>,
+    poses: VecDeque<GtPose>,
     max_gap_ns: i64,
 }
 
@@ -32,9 +37,31 @@ impl GroundTruth {
         poses.sort_by_key(|p| p.stamp_ns);
         poses.dedup_by_key(|p| p.stamp_ns);
         GroundTruth {
-            poses,
+            poses: poses.into(),
             max_gap_ns: (max_gap_s * 1e9) as i64,
         }
+    }
+
+    /// Adds a pose in stamp order; the first pose of a stamp wins, as in [`GroundTruth::new`].
+    pub fn push(&mut self, pose: GtPose) {
+        let i = self.poses.partition_point(|p| p.stamp_ns < pose.stamp_ns);
+        if self
+            .poses
+            .get(i)
+            .is_none_or(|p| p.stamp_ns != pose.stamp_ns)
+        {
+            self.poses.insert(i, pose);
+        }
+    }
+
+    /// Drops the poses no lookup at `t` or later needs.
+    fn forget_before(&mut self, t: i64) {
+        let i = self.poses.partition_point(|p| p.stamp_ns < t);
+        self.poses.drain(..i.saturating_sub(1));
+    }
+
+    fn last_stamp(&self) -> Option<i64> {
+        self.poses.back().map(|p| p.stamp_ns)
     }
 
     pub fn len(&self) -> usize {
@@ -70,15 +97,6 @@ impl GroundTruth {
                 .try_slerp(&b.orientation, f, 1e-12)
                 .unwrap_or(b.orientation)
         })
-    }
-
-    /// Horizontal path length of the track, m.
-    pub fn length(&self) -> f64 {
-        self.poses
-            .windows(2)
-            .filter(|w| w[1].stamp_ns - w[0].stamp_ns <= self.max_gap_ns)
-            .map(|w| (w[1].position - w[0].position).xy().norm())
-            .sum()
     }
 }
 
@@ -133,13 +151,13 @@ pub struct Frame {
     pub truth: Vector2<f64>,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
     pub metrics: Metrics,
     pub frames: Vec<Frame>,
 }
 
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 pub enum EvalError {
     #[error("no output overlaps the ground truth")]
     NoOverlap,
@@ -147,113 +165,257 @@ pub enum EvalError {
     TooShort,
 }
 
-/// RoNIN's alignment: rotation (yaw of gt_ori * grv^-1) and translation taking the estimate's
-/// first frame with ground truth onto it.
-fn ronin_alignment(
-    estimates: &[Estimate],
-    gt: &GroundTruth,
-) -> Option<(Rotation2<f64>, Vector2<f64>)> {
-    estimates.iter().find_map(|e| {
-        let p = gt.position_at(e.stamp_ns)?;
-        let q = gt.orientation_at(e.stamp_ns)?;
-        let r = Rotation2::new(yaw(&(q * e.orientation.inverse())));
-        Some((r, p - r * e.position))
-    })
+/// RoNIN's RTE over `delta` frames (RMS of endpoint drift, Euclidean norm), kept over the last
+/// `delta` frames only.
+#[derive(Debug, Clone)]
+struct Drift {
+    delta: usize,
+    recent: VecDeque<Frame>,
+    sum: f64,
+    pairs: usize,
 }
 
-/// RMS of endpoint drift over `delta` frames, RoNIN's RTE with the Euclidean norm. Shorter
-/// sequences use the whole length, scaled by `delta / n` as RoNIN does.
-pub fn relative_error(est: &[Vector2<f64>], gt: &[Vector2<f64>], delta: usize) -> f64 {
-    let n = est.len();
-    let (d, scale) = if n > delta {
-        (delta, 1.0)
-    } else {
-        (n - 1, delta as f64 / n as f64)
-    };
-    let sum: f64 = (0..n - d)
-        .map(|i| ((est[i + d] - est[i]) - (gt[i + d] - gt[i])).norm_squared())
-        .sum();
-    (sum / (n - d) as f64).sqrt() * scale
+impl Drift {
+    fn new(delta: usize) -> Self {
+        Drift {
+            delta,
+            recent: VecDeque::with_capacity(delta + 1),
+            sum: 0.0,
+            pairs: 0,
+        }
+    }
+
+    fn push(&mut self, f: Frame) {
+        if self.recent.len() == self.delta
+            && let Some(a) = self.recent.pop_front()
+        {
+            self.sum += drift(&a, &f).norm_squared();
+            self.pairs += 1;
+        }
+        self.recent.push_back(f);
+    }
+
+    /// Sequences no longer than the horizon use the whole length, scaled by `delta / n` as
+    /// RoNIN does.
+    fn value(&self, first: &Frame, last: &Frame, frames: usize) -> f64 {
+        if self.pairs > 0 {
+            (self.sum / self.pairs as f64).sqrt()
+        } else {
+            drift(first, last).norm() * self.delta as f64 / frames as f64
+        }
+    }
 }
 
-fn path_length(p: &[Vector2<f64>]) -> f64 {
-    p.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+fn drift(a: &Frame, b: &Frame) -> Vector2<f64> {
+    (b.estimate - a.estimate) - (b.truth - a.truth)
 }
 
+/// A root mean square built one term at a time.
+#[derive(Debug, Clone, Copy, Default)]
+struct MeanSquare {
+    sum: f64,
+    n: usize,
+}
+
+impl MeanSquare {
+    fn add(&mut self, square: f64) {
+        self.sum += square;
+        self.n += 1;
+    }
+
+    /// `NaN` when nothing was added.
+    fn root(&self) -> f64 {
+        if self.n == 0 {
+            f64::NAN
+        } else {
+            (self.sum / self.n as f64).sqrt()
+        }
+    }
+}
+
+/// Ground truth further behind the estimates than this (by stamp) is not waited for: the
+/// estimates it would have scored go unscored, so memory stays bounded when ground truth stops.
+pub const GROUND_TRUTH_MAX_LAG_NS: i64 = 30_000_000_000;
+
+/// Scores estimates as they come, against ground truth pushed beside them in any interleaving.
+/// An estimate is scored once ground truth reaches its window's end (or lags by more than
+/// [`GROUND_TRUTH_MAX_LAG_NS`]); ground truth is kept only as far back as the next estimate can
+/// reach, and the RTE only needs the last horizon of frames.
+#[derive(Debug, Clone)]
+pub struct Scorer {
+    gt: GroundTruth,
+    pending: VecDeque<Estimate>,
+    /// RoNIN's alignment, from the first estimate with ground truth: the yaw of
+    /// gt_orientation * game_rotation^-1 and the translation onto the ground truth there.
+    alignment: Option<(Rotation2<f64>, Vector2<f64>)>,
+    rte: Drift,
+    rte_short: Drift,
+    ate: MeanSquare,
+    vel: MeanSquare,
+    vel_window: MeanSquare,
+    first: Option<Frame>,
+    last: Option<Frame>,
+    frames: usize,
+    length: f64,
+    gt_length: f64,
+    /// Every scored frame, when asked for (TUM export, plots).
+    kept: Option<Vec<Frame>>,
+}
+
+impl Scorer {
+    /// `interval_s` is the spacing of the estimates, which turns the RTE horizons into frame
+    /// counts (so frames skipped in ground-truth holes do not shorten the horizon; evo counts its
+    /// delta in frames too).
+    pub fn new(config: &EvalConfig, interval_s: f64, max_gap_s: f64, keep_frames: bool) -> Self {
+        Self::with_ground_truth(
+            config,
+            interval_s,
+            GroundTruth::new(Vec::new(), max_gap_s),
+            keep_frames,
+        )
+    }
+
+    fn with_ground_truth(
+        config: &EvalConfig,
+        interval_s: f64,
+        gt: GroundTruth,
+        keep_frames: bool,
+    ) -> Self {
+        let frames_for = |seconds: f64| ((seconds / interval_s).round() as usize).max(1);
+        Scorer {
+            gt,
+            pending: VecDeque::new(),
+            alignment: None,
+            rte: Drift::new(frames_for(config.rte_horizon)),
+            rte_short: Drift::new(frames_for(config.rte_short_horizon)),
+            ate: MeanSquare::default(),
+            vel: MeanSquare::default(),
+            vel_window: MeanSquare::default(),
+            first: None,
+            last: None,
+            frames: 0,
+            length: 0.0,
+            gt_length: 0.0,
+            kept: keep_frames.then(Vec::new),
+        }
+    }
+
+    pub fn ground_truth(&mut self, pose: GtPose) {
+        self.gt.push(pose);
+        self.score_ready(false);
+    }
+
+    pub fn estimate(&mut self, e: &Estimate) {
+        self.pending.push_back(*e);
+        self.score_ready(false);
+    }
+
+    /// Scores the estimates whose ground truth is complete (all of them at the end).
+    fn score_ready(&mut self, end: bool) {
+        let newest = self.pending.back().map_or(i64::MIN, |e| e.stamp_ns);
+        while let Some(e) = self.pending.front().copied() {
+            let complete = self.gt.last_stamp().is_some_and(|t| t >= e.window_last_ns);
+            if !(end || complete || newest - e.window_last_ns > GROUND_TRUTH_MAX_LAG_NS) {
+                break;
+            }
+            self.pending.pop_front();
+            self.score(&e);
+            self.gt.forget_before(e.window_first_ns);
+        }
+    }
+
+    fn score(&mut self, e: &Estimate) {
+        let Some(truth) = self.gt.position_at(e.stamp_ns) else {
+            return;
+        };
+        let Some(q) = self.gt.orientation_at(e.stamp_ns) else {
+            return;
+        };
+        // The yaw of the mocap frame relative to this window's game frame.
+        let to_gt = Rotation2::new(yaw(&(q * e.orientation.inverse())));
+        let (r, t) = *self
+            .alignment
+            .get_or_insert_with(|| (to_gt, truth - to_gt * e.position));
+        let f = Frame {
+            stamp_ns: e.stamp_ns,
+            estimate: r * e.position + t,
+            truth,
+        };
+        self.ate.add((f.estimate - f.truth).norm_squared());
+        if let Some(last) = &self.last {
+            self.length += (f.estimate - last.estimate).norm();
+            self.gt_length += (f.truth - last.truth).norm();
+        }
+        self.rte.push(f);
+        self.rte_short.push(f);
+        self.first.get_or_insert(f);
+        self.last = Some(f);
+        self.frames += 1;
+        if let Some(kept) = &mut self.kept {
+            kept.push(f);
+        }
+        if let (Some(a), Some(b)) = (
+            self.gt.position_at(e.window_first_ns),
+            self.gt.position_at(e.window_last_ns),
+        ) {
+            let dt = (e.window_last_ns - e.window_first_ns) as f64 * 1e-9;
+            let velocity = (b - a) / dt;
+            self.vel.add((r * e.velocity - velocity).norm_squared());
+            self.vel_window
+                .add((e.velocity - to_gt.inverse() * velocity).norm_squared());
+        }
+    }
+
+    pub fn finish(mut self) -> Result<Evaluation, EvalError> {
+        self.score_ready(true);
+        let (Some(first), Some(last)) = (self.first, self.last) else {
+            return Err(EvalError::NoOverlap);
+        };
+        let n = self.frames;
+        if n < 2 {
+            return Err(EvalError::TooShort);
+        }
+        Ok(Evaluation {
+            metrics: Metrics {
+                ate: self.ate.root(),
+                rte: self.rte.value(&first, &last, n),
+                rte_short: self.rte_short.value(&first, &last, n),
+                vel_rmse: self.vel.root(),
+                vel_rmse_window: self.vel_window.root(),
+                length: self.length,
+                gt_length: self.gt_length,
+                frames: n,
+                duration: (last.stamp_ns - first.stamp_ns) as f64 * 1e-9,
+            },
+            frames: self.kept.unwrap_or_default(),
+        })
+    }
+}
+
+/// Scores a whole run at once. The RTE horizons count frames at the run's typical output
+/// spacing.
 pub fn evaluate(
     estimates: &[Estimate],
     gt: &GroundTruth,
     config: &EvalConfig,
 ) -> Result<Evaluation, EvalError> {
-    let (r, t) = ronin_alignment(estimates, gt).ok_or(EvalError::NoOverlap)?;
-    let frames: Vec<Frame> = estimates
+    let stamps: Vec<i64> = estimates
         .iter()
-        .filter_map(|e| {
-            Some(Frame {
-                stamp_ns: e.stamp_ns,
-                estimate: r * e.position + t,
-                truth: gt.position_at(e.stamp_ns)?,
-            })
-        })
+        .filter(|e| gt.position_at(e.stamp_ns).is_some())
+        .map(|e| e.stamp_ns)
         .collect();
-    if frames.len() < 2 {
-        return Err(EvalError::TooShort);
-    }
-    let n = frames.len();
-    let duration = (frames[n - 1].stamp_ns - frames[0].stamp_ns) as f64 * 1e-9;
-    // Output rate from the typical spacing, so frames skipped in ground-truth holes do not
-    // shorten the horizon (evo counts its delta in frames too).
-    let mut spacing: Vec<i64> = frames
-        .windows(2)
-        .map(|w| w[1].stamp_ns - w[0].stamp_ns)
-        .collect();
+    let mut spacing: Vec<i64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
     spacing.sort_unstable();
-    let rate = 1e9 / spacing[spacing.len() / 2] as f64;
-    let est: Vec<Vector2<f64>> = frames.iter().map(|f| f.estimate).collect();
-    let truth: Vec<Vector2<f64>> = frames.iter().map(|f| f.truth).collect();
-    let ate = (frames
-        .iter()
-        .map(|f| (f.estimate - f.truth).norm_squared())
-        .sum::<f64>()
-        / n as f64)
-        .sqrt();
-    let frames_for = |seconds: f64| ((seconds * rate).round() as usize).max(1);
-    let rms = |errors: &[f64]| {
-        if errors.is_empty() {
-            f64::NAN
-        } else {
-            (errors.iter().sum::<f64>() / errors.len() as f64).sqrt()
-        }
+    let interval_s = match (stamps.len(), spacing.get(spacing.len() / 2)) {
+        (0, _) => return Err(EvalError::NoOverlap),
+        (_, Some(&s)) if s > 0 => s as f64 * 1e-9,
+        _ => return Err(EvalError::TooShort),
     };
-    let (aligned, own): (Vec<f64>, Vec<f64>) = estimates
-        .iter()
-        .filter_map(|e| {
-            let a = gt.position_at(e.window_first_ns)?;
-            let b = gt.position_at(e.window_last_ns)?;
-            let q = gt.orientation_at(e.stamp_ns)?;
-            let dt = (e.window_last_ns - e.window_first_ns) as f64 * 1e-9;
-            let truth = (b - a) / dt;
-            let to_window = Rotation2::new(-yaw(&(q * e.orientation.inverse())));
-            Some((
-                (r * e.velocity - truth).norm_squared(),
-                (e.velocity - to_window * truth).norm_squared(),
-            ))
-        })
-        .unzip();
-    Ok(Evaluation {
-        metrics: Metrics {
-            ate,
-            rte: relative_error(&est, &truth, frames_for(config.rte_horizon)),
-            rte_short: relative_error(&est, &truth, frames_for(config.rte_short_horizon)),
-            vel_rmse: rms(&aligned),
-            vel_rmse_window: rms(&own),
-            length: path_length(&est),
-            gt_length: path_length(&truth),
-            frames: n,
-            duration,
-        },
-        frames,
-    })
+    let mut scorer = Scorer::with_ground_truth(config, interval_s, gt.clone(), true);
+    for e in estimates {
+        scorer.estimate(e);
+    }
+    scorer.finish()
 }
 
 /// TUM trajectory text (`stamp x y z qx qy qz qw`), identity orientation: our metrics are
@@ -330,10 +492,82 @@ mod tests {
 
     #[test]
     fn short_sequences_scale_the_whole_length_drift() {
-        // 30 frames vs a 60-frame horizon: the 29-frame drift scaled by 60/30.
-        let est: Vec<Vector2<f64>> = (0..30).map(|_| Vector2::zeros()).collect();
-        let gt: Vec<Vector2<f64>> = (0..30).map(|i| Vector2::new(i as f64, 0.0)).collect();
-        assert!((relative_error(&est, &gt, 60) - 29.0 * 2.0).abs() < 1e-12);
+        // 30 frames at 20 Hz against a 60-frame horizon: the 29-frame drift (1.45 m standing
+        // still beside a 1 m/s walk) scaled by 60/30.
+        let config = EvalConfig {
+            rte_horizon: 3.0,
+            rte_short_horizon: 1.0,
+        };
+        let run = estimates(2.0, 0.0);
+        assert_eq!(run.len(), 30);
+        let m = evaluate(&run, &straight_gt(10.0, 1.0), &config)
+            .unwrap()
+            .metrics;
+        assert!((m.rte - 1.45 * 2.0).abs() < 1e-9, "{m:?}");
+        assert!((m.rte_short - 1.0).abs() < 1e-9, "20-frame drift: {m:?}");
+    }
+
+    /// Ground truth and estimates interleaved as a bag delivers them (estimates half a window and
+    /// a batch behind) score as the whole run at once does, with the ground truth kept short.
+    #[test]
+    fn streaming_scores_as_the_whole_run_with_bounded_ground_truth() {
+        let gt = straight_gt(300.0, 1.0);
+        let mut run = estimates(299.0, 1.0);
+        for (k, e) in run.iter_mut().enumerate() {
+            e.velocity *= 1.0 + 0.2 * (k as f64 * 0.1).sin();
+            e.position += Vector2::new((k as f64 * 0.01).cos(), 0.0);
+        }
+        let config = EvalConfig::default();
+        let whole = evaluate(&run, &gt, &config).unwrap();
+        let mut scorer = Scorer::new(&config, 0.05, 0.25, false);
+        let mut poses = gt.poses.iter().peekable();
+        let mut longest = 0;
+        for batch in run.chunks(64) {
+            let behind = batch[batch.len() - 1].window_last_ns;
+            while let Some(p) = poses.next_if(|p| p.stamp_ns <= behind + 200_000_000) {
+                scorer.ground_truth(*p);
+            }
+            for e in batch {
+                scorer.estimate(e);
+            }
+            longest = longest.max(scorer.gt.len());
+        }
+        for p in poses {
+            scorer.ground_truth(*p);
+        }
+        let streamed = scorer.finish().unwrap();
+        for (a, b) in [
+            (streamed.metrics.ate, whole.metrics.ate),
+            (streamed.metrics.rte, whole.metrics.rte),
+            (streamed.metrics.rte_short, whole.metrics.rte_short),
+            (streamed.metrics.vel_rmse, whole.metrics.vel_rmse),
+            (
+                streamed.metrics.vel_rmse_window,
+                whole.metrics.vel_rmse_window,
+            ),
+            (streamed.metrics.length, whole.metrics.length),
+        ] {
+            assert!(
+                (a - b).abs() < 1e-9,
+                "{:?} vs {:?}",
+                streamed.metrics,
+                whole.metrics
+            );
+        }
+        assert_eq!(streamed.metrics.frames, whole.metrics.frames);
+        assert!(streamed.frames.is_empty());
+        // A batch of 3.2 s plus a window at 60 Hz, not the 18,000 poses of the run.
+        assert!(longest < 60 * 5, "{longest} poses held");
+    }
+
+    #[test]
+    fn estimates_whose_ground_truth_never_comes_are_not_held() {
+        let mut scorer = Scorer::new(&EvalConfig::default(), 0.05, 0.25, false);
+        for e in &estimates(600.0, 1.0) {
+            scorer.estimate(e);
+            assert!(scorer.pending.len() <= 31 * 20, "{}", scorer.pending.len());
+        }
+        assert_eq!(scorer.finish().unwrap_err(), EvalError::NoOverlap);
     }
 
     #[test]
@@ -341,7 +575,7 @@ mod tests {
         let gt = straight_gt(20.0, 1.0);
         let mut poses = gt.poses.clone();
         poses.retain(|p| !(5_000_000_000..6_000_000_000).contains(&p.stamp_ns));
-        let holed = GroundTruth::new(poses, 0.25);
+        let holed = GroundTruth::new(poses.into(), 0.25);
         assert!(holed.position_at(5_500_000_000).is_none());
         assert!(holed.position_at(4_000_000_000).is_some());
         let e = evaluate(&estimates(19.0, 1.0), &holed, &EvalConfig::default()).unwrap();

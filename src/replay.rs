@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::bag::{Bag, BagError, BagMessage, BagWriter, Messages, TopicId, TopicInfo, TopicList};
-use crate::eval::{GroundTruth, GtPose};
+use crate::eval::{EvalConfig, EvalError, Evaluation, GtPose, Scorer};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
@@ -74,6 +74,26 @@ impl OutputOptions {
     }
 }
 
+/// How a replay scores its runs, and what it keeps of them: each kept item grows with the bag.
+#[derive(Debug, Clone, Default)]
+pub struct Scoring {
+    pub config: EvalConfig,
+    /// The aligned frames beside the ground truth (TUM export, plots).
+    pub keep_frames: bool,
+    /// Every estimate of every method.
+    pub keep_estimates: bool,
+}
+
+/// One method's replay.
+#[derive(Debug, PartialEq)]
+pub struct Run {
+    pub method: Method,
+    /// Every estimate, when [`Scoring::keep_estimates`] asked for them.
+    pub estimates: Vec<Estimate>,
+    /// Scored against the bag's ground truth; `None` when the bag has none.
+    pub evaluation: Option<Result<Evaluation, EvalError>>,
+}
+
 /// What one replay produced. A damaged bag still yields everything read before the damage.
 #[derive(Debug)]
 pub struct ReplayResult {
@@ -82,9 +102,10 @@ pub struct ReplayResult {
     /// IMU stream time covered, s.
     pub imu_duration: f64,
     pub counters: Counters,
-    /// Estimates per method, in the order asked (empty when the bag declares no ground truth).
-    pub runs: Vec<(Method, Vec<Estimate>)>,
-    pub ground_truth: Option<GroundTruth>,
+    /// One per method, in the order asked.
+    pub runs: Vec<Run>,
+    /// Ground-truth poses read.
+    pub ground_truth_poses: u64,
     /// The output bag, finalised.
     pub output: Option<PathBuf>,
     /// Why reading stopped before the end of the bag.
@@ -330,14 +351,22 @@ impl Iterator for Samples<'_> {
     }
 }
 
+/// One method's pipeline and what is made of its estimates.
+struct Lane {
+    method: Method,
+    pipeline: Pipeline,
+    estimates: Vec<Estimate>,
+    /// Absent when the bag declares no ground truth to score against.
+    scorer: Option<Scorer>,
+}
+
 /// State of one replay while the bag streams by.
 struct Replayer {
-    pipelines: Vec<(Method, Pipeline, Vec<Estimate>)>,
+    lanes: Vec<Lane>,
     out: Option<OutputBag>,
-    gt_poses: Vec<GtPose>,
+    gt_poses: u64,
     imu_span: Option<(i64, i64)>,
     fresh: Vec<Estimate>,
-    /// Estimates are kept only when ground truth will score them, so memory stays flat.
     keep_estimates: bool,
 }
 
@@ -346,7 +375,10 @@ impl Replayer {
         match sample {
             Sample::Imu(s) => self.imu(&s),
             Sample::GroundTruth(pose, m) => {
-                self.gt_poses.push(pose);
+                self.gt_poses += 1;
+                for scorer in self.lanes.iter_mut().filter_map(|l| l.scorer.as_mut()) {
+                    scorer.ground_truth(pose);
+                }
                 self.out
                     .as_mut()
                     .map_or(Ok(()), |o| o.copy_ground_truth(&m))
@@ -368,14 +400,14 @@ impl Replayer {
     }
 
     /// Runs `step` on every pipeline and routes what it produced: the first method's estimates
-    /// to the output bag, and all of them to the evaluation when they will be scored.
+    /// to the output bag, and each method's to its scorer.
     fn each_pipeline(
         &mut self,
         mut step: impl FnMut(&mut Pipeline, &mut Vec<Estimate>),
     ) -> Result<(), BagError> {
-        for (i, (_, pipeline, estimates)) in self.pipelines.iter_mut().enumerate() {
+        for (i, lane) in self.lanes.iter_mut().enumerate() {
             self.fresh.clear();
-            step(pipeline, &mut self.fresh);
+            step(&mut lane.pipeline, &mut self.fresh);
             if i == 0
                 && let Some(out) = &mut self.out
             {
@@ -383,22 +415,29 @@ impl Replayer {
                     out.write(e)?;
                 }
             }
+            if let Some(scorer) = &mut lane.scorer {
+                for e in &self.fresh {
+                    scorer.estimate(e);
+                }
+            }
             if self.keep_estimates {
-                estimates.extend_from_slice(&self.fresh);
+                lane.estimates.extend_from_slice(&self.fresh);
             }
         }
         Ok(())
     }
 }
 
-/// Replays `bag` through one pipeline per method. The output bag, if asked for, carries the
-/// first method's odometry. `progress` is called now and then with the messages read so far;
-/// `Break` stops reading there, and the part read is finished as if the bag ended.
+/// Replays `bag` through one pipeline per method, scoring each against the ground truth as it
+/// goes. The output bag, if asked for, carries the first method's odometry. `progress` is called
+/// now and then with the messages read so far; `Break` stops reading there, and the part read is
+/// finished as if the bag ended.
 pub fn replay(
     bag: &Bag,
     topics: &Topics,
     methods: &[Method],
     params: &Params,
+    scoring: &Scoring,
     output: Option<&OutputOptions>,
     progress: &mut dyn FnMut(u64) -> ControlFlow<()>,
 ) -> Result<ReplayResult, ReplayError> {
@@ -415,21 +454,35 @@ pub fn replay(
         }
         _ => None,
     };
+    // A ground-truth topic the summary counts no message on will score nothing.
+    let scored = bag.topics().is_none_or(|t| {
+        t.iter()
+            .any(|t| t.name == topics.ground_truth && t.count != Some(0))
+    });
+    let interval_s = params.pipeline.stride as f64 / params.pipeline.rate_hz;
     let mut r = Replayer {
-        pipelines: methods
+        lanes: methods
             .iter()
             .zip(sources)
-            .map(|(&m, source)| (m, Pipeline::new(&params.pipeline, source), Vec::new()))
+            .map(|(&method, source)| Lane {
+                method,
+                pipeline: Pipeline::new(&params.pipeline, source),
+                estimates: Vec::new(),
+                scorer: scored.then(|| {
+                    Scorer::new(
+                        &scoring.config,
+                        interval_s,
+                        GROUND_TRUTH_MAX_GAP,
+                        scoring.keep_frames,
+                    )
+                }),
+            })
             .collect(),
         out,
-        gt_poses: Vec::new(),
+        gt_poses: 0,
         imu_span: None,
         fresh: Vec::new(),
-        // A ground-truth topic the summary counts no message on will score nothing either.
-        keep_estimates: bag.topics().is_none_or(|t| {
-            t.iter()
-                .any(|t| t.name == topics.ground_truth && t.count != Some(0))
-        }),
+        keep_estimates: scoring.keep_estimates,
     };
     let mut stopped = None;
     let mut interrupted = false;
@@ -457,9 +510,9 @@ pub fn replay(
         }
     };
     let counters = r
-        .pipelines
+        .lanes
         .first()
-        .map(|(_, p, _)| p.counters())
+        .map(|l| l.pipeline.counters())
         .unwrap_or_default();
     let output = r.out.map(OutputBag::finish).transpose()?;
     Ok(ReplayResult {
@@ -467,9 +520,16 @@ pub fn replay(
         imu_messages,
         imu_duration: r.imu_span.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
         counters,
-        runs: r.pipelines.into_iter().map(|(m, _, e)| (m, e)).collect(),
-        ground_truth: (!r.gt_poses.is_empty())
-            .then(|| GroundTruth::new(r.gt_poses, GROUND_TRUTH_MAX_GAP)),
+        runs: r
+            .lanes
+            .into_iter()
+            .map(|l| Run {
+                method: l.method,
+                estimates: l.estimates,
+                evaluation: l.scorer.filter(|_| r.gt_poses > 0).map(Scorer::finish),
+            })
+            .collect(),
+        ground_truth_poses: r.gt_poses,
         output,
         stopped,
         interrupted,

@@ -173,15 +173,16 @@ fn damaged_mcap_files_read_to_an_error_never_a_panic() {
             &Topics::default(),
             &[Method::Pdr],
             &params,
+            &common::keep_estimates(),
             None,
             &mut |_| ControlFlow::Continue(()),
         ) {
             if result.stopped.is_none() {
                 read_to_end += 1;
             }
-            for (_, estimates) in &result.runs {
+            for run in &result.runs {
                 assert!(
-                    estimates
+                    run.estimates
                         .iter()
                         .all(|e| e.position.iter().all(|v| v.is_finite()))
                 );

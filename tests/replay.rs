@@ -6,10 +6,12 @@ use std::ops::ControlFlow;
 
 use common::tyrex;
 use inertial_odometry::bag::Bag;
+use inertial_odometry::dataset::Sequence;
 use inertial_odometry::eval::{EvalConfig, evaluate};
 use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage, TfMessage};
 use inertial_odometry::params::Params;
-use inertial_odometry::replay::{OutputOptions, Topics, replay};
+use inertial_odometry::pipeline::PipelineConfig;
+use inertial_odometry::replay::{OutputOptions, Scoring, Topics, replay};
 use inertial_odometry::velocity::Method;
 
 #[test]
@@ -23,12 +25,13 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
         &Topics::default(),
         &[Method::Pdr],
         &params,
+        &common::keep_estimates(),
         Some(&OutputOptions::new(&out, false)),
         &mut |_| ControlFlow::Continue(()),
     )
     .unwrap();
     assert!(result.stopped.is_none());
-    let estimates = &result.runs[0].1;
+    let estimates = &result.runs[0].estimates;
     // 119.5 s at 20 Hz, less the first window's second.
     assert!(
         (2350..2380).contains(&estimates.len()),
@@ -98,14 +101,34 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
 }
 
 /// Standing still, the velocity error is the ground truth's own window speed: computed here
-/// independently from the ground-truth poses.
+/// independently from the ground-truth poses. Replay scores while it reads the bag; scoring its
+/// estimates afterwards against the whole ground truth gives the same figures.
 #[test]
 fn zero_method_velocity_error_is_the_ground_truth_speed() {
-    let bag = Bag::open(&common::val_bags()[1]).unwrap();
-    let r = common::replay_default(&bag, Method::Zero);
-    let gt = r.ground_truth.as_ref().unwrap();
-    let estimates = &r.runs[0].1;
-    let e = evaluate(estimates, gt, &EvalConfig::default()).unwrap();
+    let path = &common::val_bags()[1];
+    let bag = Bag::open(path).unwrap();
+    let scoring = Scoring {
+        keep_frames: true,
+        ..common::keep_estimates()
+    };
+    let r = replay(
+        &bag,
+        &Topics::default(),
+        &[Method::Zero],
+        &Params::default(),
+        &scoring,
+        None,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    let gt = Sequence::load(path, &Topics::default(), &PipelineConfig::default())
+        .unwrap()
+        .ground_truth;
+    let estimates = &r.runs[0].estimates;
+    let e = r.runs[0].evaluation.clone().unwrap().unwrap();
+    let whole = evaluate(estimates, &gt, &EvalConfig::default()).unwrap();
+    assert_eq!(e.metrics, whole.metrics);
+    assert_eq!(e.frames, whole.frames);
     let mut sum = 0.0;
     let mut n = 0;
     for est in estimates {
@@ -213,17 +236,12 @@ fn ground_truth_may_be_odometry() {
             topics,
             &[Method::Pdr],
             &Params::default(),
+            &Scoring::default(),
             None,
             &mut |_| ControlFlow::Continue(()),
         )
         .unwrap();
-        evaluate(
-            &r.runs[0].1,
-            r.ground_truth.as_ref().unwrap(),
-            &EvalConfig::default(),
-        )
-        .unwrap()
-        .metrics
+        r.runs[0].evaluation.clone().unwrap().unwrap().metrics
     };
     let odom_topics = Topics {
         imu: "/imu".into(),

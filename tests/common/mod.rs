@@ -75,7 +75,8 @@ pub fn python_script(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// Replays `bag` with one method and the default topics and parameters, writing nothing.
+/// Replays `bag` with one method and the default topics and parameters, keeping every estimate
+/// and writing nothing.
 pub fn replay_default(
     bag: &inertial_odometry::bag::Bag,
     method: inertial_odometry::velocity::Method,
@@ -85,8 +86,17 @@ pub fn replay_default(
         &inertial_odometry::replay::Topics::default(),
         &[method],
         &inertial_odometry::params::Params::default(),
+        &keep_estimates(),
         None,
         &mut |_| std::ops::ControlFlow::Continue(()),
     )
     .expect("replay")
+}
+
+/// Scoring with the defaults, keeping every estimate for the test to look at.
+pub fn keep_estimates() -> inertial_odometry::replay::Scoring {
+    inertial_odometry::replay::Scoring {
+        keep_estimates: true,
+        ..Default::default()
+    }
 }
