@@ -155,6 +155,14 @@ pub struct TrainArgs {
     /// initialisation: fine-tuning. Its architecture must be this run's.
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Tilt the inputs of each window by up to this many degrees about a random horizontal
+    /// axis (the orientation's tilt error); 0: the paper's recipe
+    #[arg(long, default_value_t = 0.0)]
+    pub augment_tilt: f64,
+    /// Share of windows whose accelerometer is clipped at +-2 g per body axis, as the Nexus 5
+    /// saturates when running; 0: the paper's recipe
+    #[arg(long, default_value_t = 0.0)]
+    pub augment_clip: f64,
 }
 
 #[derive(Debug, Args)]
@@ -665,6 +673,16 @@ fn architecture(args: &TrainArgs) -> Result<Architecture, CliError> {
 }
 
 pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
+    if !(0.0..45.0).contains(&args.augment_tilt) {
+        return Err(CliError::Usage(
+            "--augment-tilt: degrees from 0 to 45".into(),
+        ));
+    }
+    if !(0.0..=1.0).contains(&args.augment_clip) {
+        return Err(CliError::Usage(
+            "--augment-clip: a share from 0 to 1".into(),
+        ));
+    }
     let config = TrainConfig {
         architecture: architecture(args)?,
         train_dir: args.train_dir.clone(),
@@ -680,6 +698,8 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         seed: args.seed,
         pipeline: crate::pipeline::PipelineConfig::default(),
         init: args.init.clone(),
+        augment_tilt: args.augment_tilt.to_radians(),
+        augment_clip: args.augment_clip,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

@@ -8,7 +8,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Rotation2, UnitQuaternion, Vector2};
+use nalgebra::{Rotation2, UnitQuaternion, Vector2, Vector3};
 
 use crate::align::{AlignedSample, yaw};
 use crate::bag::{Bag, BagError};
@@ -131,22 +131,21 @@ impl Sequence {
             .collect()
     }
 
-    /// Writes the window's input, channel-major (`[6, window]`), rotated by `yaw` about z.
-    pub fn write_input(&self, start: usize, window: usize, yaw: f64, out: &mut Vec<f32>) {
-        let (s, c) = yaw.sin_cos();
-        let span = &self.samples[start..start + window];
-        let rotated: Vec<[f64; 6]> = span
+    /// Writes the window's input, channel-major (`[6, window]`), as `augment` changes it.
+    pub fn write_input(&self, start: usize, window: usize, augment: &Augment, out: &mut Vec<f32>) {
+        let turn = augment.rotation();
+        let rotated: Vec<[f64; 6]> = self.samples[start..start + window]
             .iter()
             .map(|p| {
-                let [gx, gy, gz, ax, ay, az] = p.channels();
-                [
-                    c * gx - s * gy,
-                    s * gx + c * gy,
-                    gz,
-                    c * ax - s * ay,
-                    s * ax + c * ay,
-                    az,
-                ]
+                let accel = match augment.clip {
+                    Some(range) => {
+                        let body = p.orientation.inverse() * p.accel;
+                        p.orientation * body.map(|v| v.clamp(-range, range))
+                    }
+                    None => p.accel,
+                };
+                let (g, a) = (turn * p.gyro, turn * accel);
+                [g.x, g.y, g.z, a.x, a.y, a.z]
             })
             .collect();
         for ch in 0..6 {
@@ -155,10 +154,32 @@ impl Sequence {
     }
 }
 
+/// What training does to a window's input. The yaw turns the target too (the heading is
+/// arbitrary); the tilt and the clipping do not (they imitate sensor faults the target does not
+/// see).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Augment {
+    /// About the vertical, rad.
+    pub yaw: f64,
+    /// A small rotation about a horizontal axis (axis angle, world frame): the orientation
+    /// source's tilt error, which leaks gravity into the horizontal channels.
+    pub tilt: Vector2<f64>,
+    /// Each body-frame accelerometer axis clamped to this range, m/s^2: a phone whose
+    /// accelerometer saturates (the Nexus 5 at 2 g) in the running and swinging windows.
+    pub clip: Option<f64>,
+}
+
+impl Augment {
+    /// Tilt first (in the recording's own frame), then the yaw.
+    fn rotation(&self) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw)
+            * UnitQuaternion::from_scaled_axis(Vector3::new(self.tilt.x, self.tilt.y, 0.0))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
 
     /// A phone whose game frame is yawed 0.4 rad from the mocap frame, walking along mocap +x.
     fn sequence() -> Sequence {
@@ -211,10 +232,43 @@ mod tests {
     fn inputs_are_channel_major_and_rotated() {
         let s = sequence();
         let mut x = Vec::new();
-        s.write_input(0, 200, std::f64::consts::FRAC_PI_2, &mut x);
+        let yaw = Augment {
+            yaw: std::f64::consts::FRAC_PI_2,
+            ..Augment::default()
+        };
+        s.write_input(0, 200, &yaw, &mut x);
         assert_eq!(x.len(), 1200);
         // Gyro (1, 0, 0) rotated 90 degrees is (0, 1, 0); accel (0, 1) becomes (-1, 0).
         assert!((x[0]).abs() < 1e-6 && (x[200] - 1.0).abs() < 1e-6);
         assert!((x[600] + 1.0).abs() < 1e-6 && (x[1000] - 9.8).abs() < 1e-5);
+    }
+
+    #[test]
+    fn tilt_leaks_gravity_and_clipping_saturates_the_body_axes() {
+        let s = sequence();
+        let mut x = Vec::new();
+        // Tilted 0.1 rad about world x: accel (0, 1, 9.8) turns to (0, c - 9.8 s, s + 9.8 c).
+        let tilt = Augment {
+            tilt: Vector2::new(0.1, 0.0),
+            ..Augment::default()
+        };
+        s.write_input(0, 200, &tilt, &mut x);
+        let (sin, cos) = 0.1f64.sin_cos();
+        assert!(
+            (x[800] as f64 - (cos - 9.8 * sin)).abs() < 1e-5,
+            "{}",
+            x[800]
+        );
+        assert!((x[1000] as f64 - (sin + 9.8 * cos)).abs() < 1e-5);
+        // The fixture's phone is yawed about the vertical, so its body z carries gravity: a
+        // 5 m/s^2 range clips it there, and leaves the 1 m/s^2 horizontal channel alone.
+        x.clear();
+        let clip = Augment {
+            clip: Some(5.0),
+            ..Augment::default()
+        };
+        s.write_input(0, 200, &clip, &mut x);
+        assert!((x[1000] - 5.0).abs() < 1e-5, "{}", x[1000]);
+        assert!((x[800] - 1.0).abs() < 1e-6);
     }
 }

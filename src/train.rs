@@ -17,8 +17,9 @@ use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 use crate::bag::BagError;
-use crate::dataset::{Sequence, WindowRef};
+use crate::dataset::{Augment, Sequence, WindowRef};
 use crate::eval::{EvalConfig, evaluate};
+use crate::imu::GRAVITY;
 use crate::nets::engine::{Act, FastNet};
 use crate::nets::weights::{self, Architecture, VelocityError, WeightsError, WeightsInfo};
 use crate::nets::{VelocityNet, training_device};
@@ -47,6 +48,13 @@ pub struct TrainConfig {
     /// Weights to start from (fine-tuning) instead of a random initialisation.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// Largest orientation tilt error simulated per window, rad (0, the paper's recipe: none).
+    #[serde(default)]
+    pub augment_tilt: f64,
+    /// Share of windows whose accelerometer is clipped at +-2 g as the Nexus 5's is (0, the
+    /// paper's recipe: none).
+    #[serde(default)]
+    pub augment_clip: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -63,11 +71,11 @@ pub enum TrainError {
     Config(String),
 }
 
-/// One training example: a window, jittered and rotated.
+/// One training example: a window, jittered and augmented.
 #[derive(Debug, Clone, Copy)]
 struct Draw {
     window: WindowRef,
-    yaw: f64,
+    augment: Augment,
 }
 
 /// What a checkpoint remembers besides the tensors.
@@ -168,11 +176,11 @@ fn batch_tensors(
     let mut y = Vec::with_capacity(draws.len() * 2);
     for d in draws {
         let s = &sequences[d.window.sequence];
-        s.write_input(d.window.start, config.window, d.yaw, &mut x);
+        s.write_input(d.window.start, config.window, &d.augment, &mut x);
         let t = s
             .target(d.window.start, config.window, period)
             .unwrap_or_default();
-        let t = nalgebra::Rotation2::new(d.yaw) * t;
+        let t = nalgebra::Rotation2::new(d.augment.yaw) * t;
         y.extend([t.x as f32, t.y as f32]);
     }
     let n = draws.len();
@@ -182,7 +190,8 @@ fn batch_tensors(
     )
 }
 
-/// The epoch's draws: `count` windows, start jittered by up to +-stride/2, random yaw.
+/// The epoch's draws: `count` windows, start jittered by up to +-stride/2, random yaw, and the
+/// tilt and clipping asked for.
 fn draw_epoch(
     sequences: &[Sequence],
     windows: &[WindowRef],
@@ -203,9 +212,19 @@ fn draw_epoch(
             let valid = sequences[base.sequence]
                 .target(jittered.start, config.pipeline.window, period)
                 .is_some();
+            let yaw = rng.unit() * std::f64::consts::TAU;
+            let tilt = if config.augment_tilt > 0.0 {
+                let axis = rng.unit() * std::f64::consts::TAU;
+                let angle = rng.unit() * config.augment_tilt;
+                Vector2::new(axis.cos(), axis.sin()) * angle
+            } else {
+                Vector2::zeros()
+            };
+            let clip = (config.augment_clip > 0.0 && rng.unit() < config.augment_clip)
+                .then_some(2.0 * GRAVITY);
             Draw {
                 window: if valid { jittered } else { base },
-                yaw: rng.unit() * std::f64::consts::TAU,
+                augment: Augment { yaw, tilt, clip },
             }
         })
         .collect()
@@ -231,7 +250,7 @@ pub fn predict(
                 let mut x = Act::zeros(6, chunk.len(), n);
                 for (w, &start) in chunk.iter().enumerate() {
                     one.clear();
-                    s.write_input(start, n, 0.0, &mut one);
+                    s.write_input(start, n, &Augment::default(), &mut one);
                     x.set_window(w, &one);
                 }
                 out.extend(net.velocities(&x));

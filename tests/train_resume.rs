@@ -48,6 +48,9 @@ fn config(root: &Path) -> TrainConfig {
         seed: 7,
         pipeline: PipelineConfig::default(),
         init: None,
+        // Augmented, so resuming must also replay the augmentation's draws.
+        augment_tilt: 0.05,
+        augment_clip: 0.5,
     }
 }
 

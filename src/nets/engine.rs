@@ -461,10 +461,11 @@ impl FastRes2NetCbam {
     pub fn new(net: &Res2NetCbam) -> FastRes2NetCbam {
         FastRes2NetCbam {
             stem: Conv::folded(&net.stem),
+            // Casting, folding and packing 20 M weights is most of a replay's start-up: in parallel.
             layers: net
                 .layers
-                .iter()
-                .map(|l| l.iter().map(Bottle2neck::new).collect())
+                .par_iter()
+                .map(|l| l.par_iter().map(Bottle2neck::new).collect())
                 .collect(),
             cbam: Cbam::new(&net.cbam),
             cbam_before: net.cbam_before,
@@ -670,9 +671,11 @@ mod tests {
             .map(|v| v.abs())
             .fold(0.0f32, f32::max)
             .max(1e-3);
+        // Narrow products read their weights back from f16 (2^-11 relative rounding); a wiring
+        // mistake would be off by the whole scale.
         for (g, w) in got.iter().zip(&want) {
             assert!(
-                (g - w).abs() <= 1e-4 * scale,
+                (g - w).abs() <= 4e-3 * scale,
                 "engine {g} vs burn {w} (scale {scale})"
             );
         }

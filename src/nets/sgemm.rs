@@ -7,7 +7,9 @@
 //! packed into panels per 256-deep slice of the inner dimension, a 6 x 64 tile of C held in 24
 //! registers while the slice streams through, tiles shared out over rayon's threads. A product
 //! whose output is narrow (a batch-1 window deep in the network has 7 columns) is computed
-//! transposed, so the 64-wide vector side runs along the long dimension.
+//! transposed, so the 64-wide vector side runs along the long dimension. Such a product does a
+//! few multiply-adds per weight it reads, so memory bounds it: its weight panels are kept in f16
+//! (converted to f32 in registers; the weights files store f16 anyway) to halve the traffic.
 
 /// Rows of C per tile (broadcast operands).
 const MR: usize = 6;
@@ -24,8 +26,8 @@ const KC: usize = 256;
 pub struct Packed {
     rows: usize,
     depth: usize,
-    /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`.
-    panels: Vec<f32>,
+    /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`, f16.
+    panels: Vec<u16>,
     /// For the product as it stands: tile `t`, step `kk`, row `r` is `a[t * MR + r][kk]`.
     tiles: Vec<f32>,
 }
@@ -34,11 +36,11 @@ impl Packed {
     /// `a` is `rows x depth`, row-major.
     pub fn new(a: &[f32], rows: usize, depth: usize) -> Packed {
         assert_eq!(a.len(), rows * depth);
-        let mut panels = vec![0.0; rows.div_ceil(NR) * depth * NR];
+        let mut panels = vec![0; rows.div_ceil(NR) * depth * NR];
         let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
         for (i, row) in a.chunks_exact(depth).enumerate() {
             for (kk, v) in row.iter().enumerate() {
-                panels[(i / NR * depth + kk) * NR + i % NR] = *v;
+                panels[(i / NR * depth + kk) * NR + i % NR] = half::f16::from_f32(*v).to_bits();
                 tiles[(i / MR * depth + kk) * MR + i % MR] = *v;
             }
         }
@@ -226,7 +228,7 @@ mod avx512 {
         a: Strided,
         tiles_a: Option<&[f32]>,
         b: Strided,
-        panels_b: Option<&[f32]>,
+        panels_b: Option<&[u16]>,
         m: usize,
         k: usize,
         n: usize,
@@ -249,29 +251,30 @@ mod avx512 {
             for p in panels.clone() {
                 let j0 = p * NR;
                 let nr = NR.min(n - j0);
-                let panel = match panels_b {
-                    // Panel p starts at step 0; this slice at step k0.
-                    Some(all) => &all[(p * k + k0) * NR..(p * k + k0 + kc) * NR],
-                    None => {
-                        // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
-                        unsafe { pack_b(&mut packed_b, b, k0, kc, j0, nr) };
-                        &packed_b[..kc * NR]
-                    }
-                };
+                // Panel p starts at step 0; this slice at step k0.
+                let given = panels_b.map(|all| &all[(p * k + k0) * NR..(p * k + k0 + kc) * NR]);
+                if given.is_none() {
+                    // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
+                    unsafe { pack_b(&mut packed_b, b, k0, kc, j0, nr) };
+                }
                 for t in 0..row_tiles {
                     let i0 = t * MR;
+                    let (a, mr) = (
+                        a_tiles[t * tile_stride + slice_offset..].as_ptr(),
+                        MR.min(m - i0),
+                    );
                     // SAFETY: the tile's mr x nr corner lies inside C; the panels hold kc
                     // slices of MR and NR values.
                     unsafe {
-                        tile(
-                            kc,
-                            a_tiles[t * tile_stride + slice_offset..].as_ptr(),
-                            panel.as_ptr(),
-                            c.at(i0, j0),
-                            c,
-                            MR.min(m - i0),
-                            nr,
-                        )
+                        let c_tile = c.at(i0, j0);
+                        match given {
+                            Some(half) => {
+                                tile::<true>(kc, a, half.as_ptr().cast(), c_tile, c, mr, nr)
+                            }
+                            None => {
+                                tile::<false>(kc, a, packed_b.as_ptr().cast(), c_tile, c, mr, nr)
+                            }
+                        }
                     };
                 }
             }
@@ -316,12 +319,13 @@ mod avx512 {
         }
     }
 
-    /// One MR x NR tile: `C[..mr][..nr] += sum over kc of a-column x b-row`.
+    /// One MR x NR tile: `C[..mr][..nr] += sum over kc of a-column x b-row`; `b` holds f16
+    /// values when `HALF`, f32 otherwise.
     #[target_feature(enable = "avx512f")]
-    unsafe fn tile(
+    unsafe fn tile<const HALF: bool>(
         kc: usize,
         a: *const f32,
-        b: *const f32,
+        b: *const u8,
         c: *mut f32,
         view: Strided,
         mr: usize,
@@ -338,11 +342,17 @@ mod avx512 {
         for kk in 0..kc {
             // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
             unsafe {
-                let row = b.add(kk * NR);
-                let b0 = _mm512_loadu_ps(row);
-                let b1 = _mm512_loadu_ps(row.add(16));
-                let b2 = _mm512_loadu_ps(row.add(32));
-                let b3 = _mm512_loadu_ps(row.add(48));
+                macro_rules! lanes {
+                    ($q:expr) => {
+                        if HALF {
+                            let row = b.cast::<u16>().add(kk * NR + $q * 16);
+                            _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
+                        } else {
+                            _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + $q * 16))
+                        }
+                    };
+                }
+                let (b0, b1, b2, b3) = (lanes!(0), lanes!(1), lanes!(2), lanes!(3));
                 let col = a.add(kk * MR);
                 // One row of the tile: broadcast A's value, four multiply-adds.
                 macro_rules! fma_row {
@@ -430,8 +440,12 @@ mod tests {
             (64, 3, 2),
             (130, 40, 1),
         ] {
-            let mut v =
-                |len: usize| -> Vec<f32> { (0..len).map(|_| rng.normal() as f32).collect() };
+            // Values f16 holds exactly: the narrow products read the weights back from f16.
+            let mut v = |len: usize| -> Vec<f32> {
+                (0..len)
+                    .map(|_| half::f16::from_f32(rng.normal() as f32).to_f32())
+                    .collect()
+            };
             let (a, b, start) = (v(m * k), v(k * n), v(m * n));
             let want = naive(&a, &b, m, k, n);
             let packed = Packed::new(&a, m, k);
