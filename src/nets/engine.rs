@@ -637,9 +637,12 @@ mod tests {
         training_device,
     };
     use super::*;
-    use burn::tensor::Distribution;
+    use crate::nets::weights::Cast;
+    use burn::tensor::{DType, Distribution};
 
     /// Training-mode passes move BatchNorm's running statistics off 0/1, so folding matters.
+    /// The folded weights are rounded to f16, which the engine's narrow products read them back
+    /// as, so both sides compute with the same weights.
     fn trained_like(net: VelocityNet) -> VelocityNet {
         for _ in 0..2 {
             let x = Tensor::<3>::random(
@@ -649,7 +652,10 @@ mod tests {
             );
             let _ = net.forward(x);
         }
-        net.valid().fold()
+        net.valid()
+            .fold()
+            .map(&mut Cast(DType::F16))
+            .map(&mut Cast(DType::F32))
     }
 
     fn assert_same(net: &VelocityNet, batch: usize) {
@@ -671,11 +677,9 @@ mod tests {
             .map(|v| v.abs())
             .fold(0.0f32, f32::max)
             .max(1e-3);
-        // Narrow products read their weights back from f16 (2^-11 relative rounding); a wiring
-        // mistake would be off by the whole scale.
         for (g, w) in got.iter().zip(&want) {
             assert!(
-                (g - w).abs() <= 4e-3 * scale,
+                (g - w).abs() <= 1e-4 * scale,
                 "engine {g} vs burn {w} (scale {scale})"
             );
         }

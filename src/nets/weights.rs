@@ -80,7 +80,8 @@ pub fn info_path(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
-struct Cast(DType);
+/// Casts every float parameter (f16 storage; f16 rounding in the engine's tests).
+pub(crate) struct Cast(pub(crate) DType);
 
 impl ModuleMapper for Cast {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
