@@ -18,7 +18,7 @@ use super::blocks::ConvBn;
 use super::cbam::Cbam as BurnCbam;
 use super::res2net::{Bottle2neck as BurnBottle2neck, Res2NetCbam};
 use super::resnet::{BasicBlock as BurnBasicBlock, RoninResNet};
-use super::sgemm::{Packed, matmul_acc};
+use super::sgemm::{Left, Packed, matmul_acc};
 
 /// Activations `[channels][batch][time]`, row-major: row `c` holds every window's time series of
 /// channel `c`, one after the other.
@@ -117,8 +117,7 @@ struct Conv {
     kernel: usize,
     stride: usize,
     padding: usize,
-    weight: Vec<f32>,
-    /// The weights again, packed for products with narrow inputs (see [`Packed`]).
+    /// The weights, packed once for the matrix kernel.
     packed: Packed,
     bias: Vec<f32>,
 }
@@ -136,7 +135,6 @@ impl Conv {
             // ConvBn pads kernel / 2 on both sides ("same" for odd kernels).
             padding: kernel / 2,
             packed: Packed::new(&weight, channels_out, channels_in * kernel),
-            weight,
             bias: conv
                 .bias
                 .as_ref()
@@ -179,8 +177,7 @@ impl Conv {
         if self.kernel == 1 && self.stride == 1 {
             matmul_acc(
                 out,
-                &self.weight,
-                Some(&self.packed),
+                Left::Packed(&self.packed),
                 x.data,
                 self.channels_out,
                 k,
@@ -192,8 +189,7 @@ impl Conv {
             let col = &cx.col;
             matmul_acc(
                 out,
-                &self.weight,
-                Some(&self.packed),
+                Left::Packed(&self.packed),
                 col,
                 self.channels_out,
                 k,
@@ -274,8 +270,7 @@ impl Dense {
         let mut y: Vec<f32> = (0..batch).flat_map(|_| self.bias.iter().copied()).collect();
         matmul_acc(
             &mut y,
-            x,
-            None,
+            Left::Plain(x),
             &self.weight,
             batch,
             self.inputs,

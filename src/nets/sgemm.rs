@@ -26,16 +26,33 @@ const KC: usize = 256;
 pub struct Packed {
     rows: usize,
     depth: usize,
-    /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`, f16.
-    panels: Vec<u16>,
-    /// For the product as it stands: tile `t`, step `kk`, row `r` is `a[t * MR + r][kk]`.
-    tiles: Vec<f32>,
+    layout: Layout,
+}
+
+#[derive(Debug, Clone)]
+enum Layout {
+    Kernel {
+        /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`,
+        /// f16.
+        panels: Vec<u16>,
+        /// For the product as it stands: tile `t`, step `kk`, row `r` is `a[t * MR + r][kk]`.
+        tiles: Vec<f32>,
+    },
+    /// As given, for the `gemm` crate on CPUs without AVX-512.
+    RowMajor(Vec<f32>),
 }
 
 impl Packed {
     /// `a` is `rows x depth`, row-major.
     pub fn new(a: &[f32], rows: usize, depth: usize) -> Packed {
         assert_eq!(a.len(), rows * depth);
+        if !avx512() {
+            return Packed {
+                rows,
+                depth,
+                layout: Layout::RowMajor(a.to_vec()),
+            };
+        }
         let mut panels = vec![0; rows.div_ceil(NR) * depth * NR];
         let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
         for (i, row) in a.chunks_exact(depth).enumerate() {
@@ -47,36 +64,60 @@ impl Packed {
         Packed {
             rows,
             depth,
-            panels,
-            tiles,
+            layout: Layout::Kernel { panels, tiles },
         }
     }
 }
 
-/// `dst[m][n] += a[m][k] * b[k][n]`, all row-major and dense; `packed`, when given, is `a`
-/// packed by [`Packed::new`]. `threads`: share the product out over rayon's threads.
-#[allow(clippy::too_many_arguments)]
+/// Whether the AVX-512 kernel runs here (else the `gemm` crate).
+fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
+/// The left operand of a product.
+#[derive(Clone, Copy)]
+pub enum Left<'a> {
+    /// Row-major `m x k`.
+    Plain(&'a [f32]),
+    Packed(&'a Packed),
+}
+
+/// `dst[m][n] += a[m][k] * b[k][n]`, all row-major and dense. `threads`: share the product out
+/// over rayon's threads.
 pub fn matmul_acc(
     dst: &mut [f32],
-    a: &[f32],
-    packed: Option<&Packed>,
+    a: Left<'_>,
     b: &[f32],
     m: usize,
     k: usize,
     n: usize,
     threads: bool,
 ) {
-    assert!(dst.len() == m * n && a.len() == m * k && b.len() == k * n);
-    assert!(packed.is_none_or(|p| p.rows == m && p.depth == k));
+    assert!(dst.len() == m * n && b.len() == k * n);
+    let (plain, kernel) = match a {
+        Left::Plain(a) => (Some(a), None),
+        Left::Packed(p) => {
+            assert!(p.rows == m && p.depth == k);
+            match &p.layout {
+                Layout::Kernel { panels, tiles } => (None, Some((panels, tiles))),
+                Layout::RowMajor(a) => (Some(a.as_slice()), None),
+            }
+        }
+    };
+    assert!(plain.is_none_or(|a| a.len() == m * k));
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if avx512() {
         let c = Strided {
             ptr: dst.as_mut_ptr(),
             rs: n,
             cs: 1,
         };
+        // Packed weights are read from their layouts only: the view is never dereferenced.
         let a = Strided {
-            ptr: a.as_ptr().cast_mut(),
+            ptr: plain.map_or(std::ptr::null_mut(), |a| a.as_ptr().cast_mut()),
             rs: k,
             cs: 1,
         };
@@ -85,11 +126,15 @@ pub fn matmul_acc(
             rs: n,
             cs: 1,
         };
-        // SAFETY: the CPU has AVX-512F (checked above); the three views cover exactly the
-        // three slices, whose lengths were checked, and dst does not alias a or b.
-        unsafe { avx512::product(c, a, b, m, k, n, packed, threads) };
+        // SAFETY: the CPU has AVX-512F (checked above); the views cover exactly the slices,
+        // whose lengths were checked (A is read through its packed layouts when it has them),
+        // and dst does not alias a or b.
+        unsafe { avx512::product(c, a, b, m, k, n, kernel, threads) };
         return;
     }
+    let Some(a) = plain else {
+        unreachable!("weights are packed for AVX-512 only where the CPU has it")
+    };
     // SAFETY: dense row-major m x n, m x k and k x n buffers (checked above); dst is not aliased.
     unsafe {
         gemm::gemm(
@@ -163,12 +208,14 @@ mod avx512 {
 
     use rayon::prelude::*;
 
-    use super::{KC, MR, NR, Packed, Strided, tile_use};
+    use super::{KC, MR, NR, Strided, tile_use};
 
-    /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides.
+    /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides; `packed` is A's panels
+    /// (f16) and tiles, when it has them.
     ///
     /// # Safety
-    /// The CPU has AVX-512F; the views cover valid matrices of those shapes; C aliases neither.
+    /// The CPU has AVX-512F; the views cover valid matrices of those shapes (A's only where
+    /// `packed` is absent); C aliases neither.
     #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn product(
         c: Strided,
@@ -177,7 +224,7 @@ mod avx512 {
         m: usize,
         k: usize,
         n: usize,
-        packed: Option<&Packed>,
+        packed: Option<(&Vec<u16>, &Vec<f32>)>,
         threads: bool,
     ) {
         if m == 0 || n == 0 || k == 0 {
@@ -186,7 +233,7 @@ mod avx512 {
         // C^T = B^T A^T when that fills the 64-wide tiles better; A^T is then the right
         // operand, already in panels where `packed` has it.
         let (c, a, b, m, n, tiles_a, panels_b) = if tile_use(n, m) > tile_use(m, n) {
-            let panels_b = packed.map(|p| p.panels.as_slice());
+            let panels_b = packed.map(|(panels, _)| panels.as_slice());
             (
                 c.transposed(),
                 b.transposed(),
@@ -197,7 +244,15 @@ mod avx512 {
                 panels_b,
             )
         } else {
-            (c, a, b, m, n, packed.map(|p| p.tiles.as_slice()), None)
+            (
+                c,
+                a,
+                b,
+                m,
+                n,
+                packed.map(|(_, tiles)| tiles.as_slice()),
+                None,
+            )
         };
         let panels = n.div_ceil(NR);
         // Few flops: threads cost more than they save.
@@ -449,9 +504,9 @@ mod tests {
             let (a, b, start) = (v(m * k), v(k * n), v(m * n));
             let want = naive(&a, &b, m, k, n);
             let packed = Packed::new(&a, m, k);
-            for given in [None, Some(&packed)] {
+            for given in [Left::Plain(&a), Left::Packed(&packed)] {
                 let mut c = start.clone();
-                matmul_acc(&mut c, &a, given, &b, m, k, n, true);
+                matmul_acc(&mut c, given, &b, m, k, n, true);
                 for i in 0..m * n {
                     let w = want[i] + start[i] as f64;
                     let tol = 1e-4 * (k as f64).sqrt() * (1.0 + w.abs());
