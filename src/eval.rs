@@ -255,7 +255,6 @@ pub struct Scorer {
     vel_window: MeanSquare,
     first: Option<Frame>,
     last: Option<Frame>,
-    frames: usize,
     length: f64,
     gt_length: f64,
     /// Every scored frame, when asked for (TUM export, plots).
@@ -293,7 +292,6 @@ impl Scorer {
             vel_window: MeanSquare::default(),
             first: None,
             last: None,
-            frames: 0,
             length: 0.0,
             gt_length: 0.0,
             kept: keep_frames.then(Vec::new),
@@ -350,7 +348,6 @@ impl Scorer {
         self.rte_short.push(f);
         self.first.get_or_insert(f);
         self.last = Some(f);
-        self.frames += 1;
         if let Some(kept) = &mut self.kept {
             kept.push(f);
         }
@@ -371,7 +368,8 @@ impl Scorer {
         let (Some(first), Some(last)) = (self.first, self.last) else {
             return Err(EvalError::NoOverlap);
         };
-        let n = self.frames;
+        // One ATE term a scored frame.
+        let n = self.ate.n;
         if n < 2 {
             return Err(EvalError::TooShort);
         }
