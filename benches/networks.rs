@@ -14,6 +14,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use inertial_odometry::nets::engine::{Act, FastNet};
+use inertial_odometry::nets::sgemm::Precision;
 use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet, training_device};
 
 fn time<F: FnMut()>(mut f: F, runs: usize) -> Vec<f64> {
@@ -134,8 +135,10 @@ fn main() {
     println!("| --- | --- | --- | --- | --- | --- |");
     let nets = networks(&Device::flex()).map(|(name, net)| (name, net.fold()));
     for (name, net) in &nets {
-        let fast = FastNet::from(net);
-        bench(name, "engine", |b| engine_forward(&fast, b), quick);
+        for (runtime, precision) in [("engine", Precision::Auto), ("engine f32", Precision::F32)] {
+            let fast = FastNet::new(net, precision);
+            bench(name, runtime, |b| engine_forward(&fast, b), quick);
+        }
     }
     for (backend, device) in backends {
         for (name, net) in &nets {

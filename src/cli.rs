@@ -11,6 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::bag::{Bag, BagError};
 use crate::eval::{EvalConfig, EvalError, tum};
 use crate::import::{self, ImportError, Recording};
+use crate::nets::sgemm::Precision;
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
 use crate::node::environment::Environment;
@@ -111,6 +112,17 @@ pub struct RunArgs {
     /// Velocity source (default: the parameter `method`).
     #[arg(long)]
     pub method: Option<String>,
+    #[command(flatten)]
+    pub engine: Engine,
+}
+
+/// How the networks run.
+#[derive(Debug, Args)]
+pub struct Engine {
+    /// What the networks multiply in: auto (bf16 products, f32 sums, where the CPU has
+    /// AVX512_BF16; else f32) or f32.
+    #[arg(long, default_value = "auto")]
+    pub precision: Precision,
 }
 
 #[derive(Debug, Args)]
@@ -192,6 +204,8 @@ pub struct Common {
     /// Windows per network call (overrides `pipeline.batch`, which the live node keeps at 1).
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
+    #[command(flatten)]
+    pub engine: Engine,
 }
 
 #[derive(Debug, Args)]
@@ -276,6 +290,7 @@ fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
         return Err(CliError::Usage("--batch must be at least 1".into()));
     }
     params.pipeline.batch = common.batch;
+    params.precision = common.engine.precision;
     Ok(params)
 }
 
@@ -632,6 +647,7 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     init_logging(ros.log_level.as_deref())?;
     let env = Environment::from_env().map_err(NodeError::from)?;
     let mut params = resolve_params(args.params.as_ref(), ros)?;
+    params.precision = args.engine.precision;
     if let Some(m) = &args.method {
         params.method = m.parse::<Method>()?.name().into();
     }

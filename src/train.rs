@@ -21,6 +21,7 @@ use crate::dataset::{Augment, Sequence, WindowRef};
 use crate::eval::{EvalConfig, evaluate};
 use crate::imu::GRAVITY;
 use crate::nets::engine::{Act, FastNet};
+use crate::nets::sgemm::Precision;
 use crate::nets::weights::{self, Architecture, VelocityError, WeightsError, WeightsInfo};
 use crate::nets::{VelocityNet, training_device};
 use crate::pipeline::PipelineConfig;
@@ -274,7 +275,7 @@ fn validate(
     windows: &[Vec<usize>],
     config: &TrainConfig,
 ) -> Validation {
-    let net = FastNet::from(&net.valid().fold());
+    let net = FastNet::new(&net.valid().fold(), Precision::Auto);
     let predictions = predict(&net, sequences, windows, &config.pipeline);
     let p = &config.pipeline;
     let period = (1e9 / p.rate_hz).round() as i64;

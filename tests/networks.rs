@@ -165,6 +165,7 @@ fn a_network_drives_the_same_replay_pipeline() {
 #[test]
 fn shipped_weights_load_and_run() {
     use inertial_odometry::align::AlignedSample;
+    use inertial_odometry::nets::sgemm::Precision;
     use inertial_odometry::nets::source::NetworkSource;
     use inertial_odometry::params::WeightsPaths;
     use inertial_odometry::resample::Window;
@@ -183,7 +184,8 @@ fn shipped_weights_load_and_run() {
         (&paths.ronin_resnet, "ronin-resnet"),
         (&paths.res2net_cbam, "res2net-cbam"),
     ] {
-        let mut source = NetworkSource::load(&paths.path(path), name).unwrap();
+        let mut source =
+            NetworkSource::load(&paths.path(path), name, Precision::default()).unwrap();
         let error = source
             .info()
             .velocity_error
@@ -194,5 +196,62 @@ fn shipped_weights_load_and_run() {
             v.x.is_finite() && v.y.is_finite() && v.norm() < 10.0,
             "{name}: {v}"
         );
+    }
+}
+
+/// The default precision (bf16 products where the CPU has AVX512_BF16) keeps the shipped
+/// networks' output on a real bag: every velocity within 3 cm/s of the f32 products' (measured:
+/// at most 1.3, RMS 0.3), the metrics within 2 %.
+#[test]
+fn bf16_products_keep_the_shipped_networks_output() {
+    use inertial_odometry::bag::Bag;
+    use inertial_odometry::nets::sgemm::Precision;
+    use inertial_odometry::params::Params;
+    use inertial_odometry::replay::{Topics, replay};
+    use inertial_odometry::velocity::Method;
+    let bag = Bag::open(&common::val_bags()[0]).unwrap();
+    let run = |precision: Precision| {
+        let mut params = Params::default();
+        params.precision = precision;
+        let methods = [Method::RoninResnet, Method::Res2netCbam];
+        replay(
+            &bag,
+            &Topics::default(),
+            &methods,
+            &params,
+            &common::keep_estimates(),
+            None,
+            &mut |_| std::ops::ControlFlow::Continue(()),
+        )
+        .unwrap()
+        .runs
+    };
+    let (auto, exact) = (run(Precision::Auto), run(Precision::F32));
+    for (a, f) in auto.iter().zip(&exact) {
+        assert_eq!(a.estimates.len(), f.estimates.len());
+        assert!(a.estimates.len() > 2000);
+        let diffs: Vec<f64> = a
+            .estimates
+            .iter()
+            .zip(&f.estimates)
+            .map(|(a, f)| (a.velocity - f.velocity).norm())
+            .collect();
+        let worst = diffs.iter().copied().fold(0.0, f64::max);
+        let rms = (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64).sqrt();
+        assert!(
+            worst < 0.03 && rms < 0.006,
+            "{}: worst {worst} rms {rms} m/s",
+            a.method
+        );
+        let metrics =
+            |r: &inertial_odometry::replay::Run| r.evaluation.clone().unwrap().unwrap().metrics;
+        let (ma, mf) = (metrics(a), metrics(f));
+        for (name, x, y) in [
+            ("ate", ma.ate, mf.ate),
+            ("rte", ma.rte, mf.rte),
+            ("vel_rmse", ma.vel_rmse, mf.vel_rmse),
+        ] {
+            assert!((x - y).abs() <= 0.02 * y, "{}: {name} {x} vs {y}", a.method);
+        }
     }
 }

@@ -18,7 +18,7 @@ use super::blocks::ConvBn;
 use super::cbam::Cbam as BurnCbam;
 use super::res2net::{Bottle2neck as BurnBottle2neck, Res2NetCbam};
 use super::resnet::{BasicBlock as BurnBasicBlock, RoninResNet};
-use super::sgemm::{Left, Packed, matmul_acc};
+use super::sgemm::{Left, Packed, Precision, matmul_acc};
 
 /// Activations `[channels][batch][time]`, row-major: row `c` holds every window's time series of
 /// channel `c`, one after the other.
@@ -123,7 +123,7 @@ struct Conv {
 }
 
 impl Conv {
-    fn from_burn(conv: &Conv1d) -> Conv {
+    fn from_burn(conv: &Conv1d, precision: Precision) -> Conv {
         let [channels_out, channels_in, kernel] = conv.weight.dims();
         assert_eq!(conv.groups, 1, "grouped convolutions are not used");
         let weight = tensor_data(conv.weight.val());
@@ -134,7 +134,7 @@ impl Conv {
             stride: conv.stride,
             // ConvBn pads kernel / 2 on both sides ("same" for odd kernels).
             padding: kernel / 2,
-            packed: Packed::new(&weight, channels_out, channels_in * kernel),
+            packed: Packed::new(&weight, channels_out, channels_in * kernel, precision),
             bias: conv
                 .bias
                 .as_ref()
@@ -143,9 +143,9 @@ impl Conv {
     }
 
     /// From a folded [`ConvBn`].
-    fn folded(c: &ConvBn) -> Conv {
+    fn folded(c: &ConvBn, precision: Precision) -> Conv {
         assert!(c.bn.is_none(), "fold the network before compiling it");
-        Conv::from_burn(&c.conv)
+        Conv::from_burn(&c.conv, precision)
     }
 
     fn out_len(&self, len: usize) -> usize {
@@ -324,13 +324,13 @@ struct Cbam {
 }
 
 impl Cbam {
-    fn new(c: &BurnCbam) -> Cbam {
+    fn new(c: &BurnCbam, precision: Precision) -> Cbam {
         let mlp_in = Dense::from_burn(&c.mlp_in);
         Cbam {
             channels: mlp_in.inputs,
             mlp_in,
             mlp_out: Dense::from_burn(&c.mlp_out),
-            spatial: Conv::folded(&c.spatial),
+            spatial: Conv::folded(&c.spatial, precision),
         }
     }
 
@@ -389,13 +389,14 @@ struct Bottle2neck {
 }
 
 impl Bottle2neck {
-    fn new(b: &BurnBottle2neck) -> Bottle2neck {
+    fn new(b: &BurnBottle2neck, precision: Precision) -> Bottle2neck {
+        let fold = |c: &ConvBn| Conv::folded(c, precision);
         Bottle2neck {
-            reduce: Conv::folded(&b.reduce),
-            splits: b.splits.iter().map(Conv::folded).collect(),
+            reduce: fold(&b.reduce),
+            splits: b.splits.iter().map(fold).collect(),
             pool_stride: b.pool.as_ref().map(|p| p.stride),
-            expand: Conv::folded(&b.expand),
-            downsample: b.downsample.as_ref().map(Conv::folded),
+            expand: fold(&b.expand),
+            downsample: b.downsample.as_ref().map(fold),
             width: b.width,
         }
     }
@@ -453,18 +454,22 @@ pub struct FastRes2NetCbam {
 }
 
 impl FastRes2NetCbam {
-    pub fn new(net: &Res2NetCbam) -> FastRes2NetCbam {
+    pub fn new(net: &Res2NetCbam, precision: Precision) -> FastRes2NetCbam {
         FastRes2NetCbam {
-            stem: Conv::folded(&net.stem),
+            stem: Conv::folded(&net.stem, precision),
             // Casting, folding and packing 20 M weights is most of a replay's start-up: in parallel.
             layers: net
                 .layers
                 .par_iter()
-                .map(|l| l.par_iter().map(Bottle2neck::new).collect())
+                .map(|l| {
+                    l.par_iter()
+                        .map(|b| Bottle2neck::new(b, precision))
+                        .collect()
+                })
                 .collect(),
-            cbam: Cbam::new(&net.cbam),
+            cbam: Cbam::new(&net.cbam, precision),
             cbam_before: net.cbam_before,
-            cbam_head: Cbam::new(&net.cbam_head),
+            cbam_head: Cbam::new(&net.cbam_head, precision),
             fc: Dense::from_burn(&net.fc),
         }
     }
@@ -520,16 +525,17 @@ pub struct FastRoninResNet {
 }
 
 impl FastRoninResNet {
-    pub fn new(net: &RoninResNet) -> FastRoninResNet {
+    pub fn new(net: &RoninResNet, precision: Precision) -> FastRoninResNet {
+        let fold = |c: &ConvBn| Conv::folded(c, precision);
         let block = |b: &BurnBasicBlock| BasicBlock {
-            conv1: Conv::folded(&b.conv1),
-            conv2: Conv::folded(&b.conv2),
-            downsample: b.downsample.as_ref().map(Conv::folded),
+            conv1: fold(&b.conv1),
+            conv2: fold(&b.conv2),
+            downsample: b.downsample.as_ref().map(fold),
         };
         FastRoninResNet {
-            stem: Conv::folded(&net.stem),
+            stem: fold(&net.stem),
             blocks: net.blocks.iter().map(block).collect(),
-            transform: Conv::folded(&net.transform),
+            transform: fold(&net.transform),
             fc: [&net.fc1, &net.fc2, &net.fc3].map(Dense::from_burn),
         }
     }
@@ -568,7 +574,8 @@ impl FastNet {
     ///
     /// A batch of several windows per thread is split across rayon's threads, each running the
     /// network on its share alone: measured here, that scaled better than sharing out each
-    /// matrix product (the other layers then ran on one thread).
+    /// matrix product (the other layers then ran on one thread). A smaller batch shares out its
+    /// products instead.
     pub fn forward(&self, x: &Act) -> Vec<f32> {
         let threads = rayon::current_num_threads();
         if threads < 2 || x.batch < 2 * threads {
@@ -601,7 +608,7 @@ impl FastNet {
 }
 
 /// Working state of one forward pass: the im2col buffer, and whether its matrix products may
-/// use rayon's threads (not when the batch is already shared out over them).
+/// be shared out over threads (not when the batch already is).
 struct Cx {
     col: Vec<f32>,
     threads: bool,
@@ -616,11 +623,16 @@ impl Cx {
     }
 }
 
-impl From<&super::VelocityNet> for FastNet {
-    fn from(net: &super::VelocityNet) -> FastNet {
+impl FastNet {
+    /// Compiles a folded network, its convolutions multiplying in `precision`.
+    pub fn new(net: &super::VelocityNet, precision: Precision) -> FastNet {
         match net {
-            super::VelocityNet::RoninResNet(n) => FastNet::RoninResNet(FastRoninResNet::new(n)),
-            super::VelocityNet::Res2NetCbam(n) => FastNet::Res2NetCbam(FastRes2NetCbam::new(n)),
+            super::VelocityNet::RoninResNet(n) => {
+                FastNet::RoninResNet(FastRoninResNet::new(n, precision))
+            }
+            super::VelocityNet::Res2NetCbam(n) => {
+                FastNet::Res2NetCbam(FastRes2NetCbam::new(n, precision))
+            }
         }
     }
 }
@@ -666,7 +678,7 @@ mod tests {
                     .copy_from_slice(&v[(b * 6 + c) * 200..(b * 6 + c + 1) * 200]);
             }
         }
-        let got = FastNet::from(net).forward(&act);
+        let got = FastNet::new(net, Precision::F32).forward(&act);
         let scale = want
             .iter()
             .map(|v| v.abs())

@@ -8,6 +8,7 @@ pub mod res2net;
 pub mod resnet;
 pub mod sgemm;
 pub mod source;
+pub mod team;
 pub mod weights;
 
 use burn::prelude::*;

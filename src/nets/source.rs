@@ -6,6 +6,7 @@ use nalgebra::Vector2;
 
 use super::engine::{Act, FastNet};
 use super::inference_device;
+use super::sgemm::Precision;
 use super::weights::{self, WeightsError, WeightsInfo};
 use crate::resample::Window;
 use crate::velocity::VelocitySource;
@@ -17,11 +18,11 @@ pub struct NetworkSource {
 
 impl NetworkSource {
     /// Loads `path` (which must hold the `expected` network), folds it and compiles it for the
-    /// engine.
-    pub fn load(path: &Path, expected: &str) -> Result<Self, WeightsError> {
+    /// engine to multiply in `precision`.
+    pub fn load(path: &Path, expected: &str, precision: Precision) -> Result<Self, WeightsError> {
         let (net, info) = weights::load(path, expected, &inference_device())?;
         Ok(NetworkSource {
-            net: FastNet::from(&net.fold()),
+            net: FastNet::new(&net.fold(), precision),
             info,
         })
     }
