@@ -211,8 +211,10 @@ fn bf16_products_keep_the_shipped_networks_output() {
     use inertial_odometry::velocity::Method;
     let bag = Bag::open(&common::val_bags()[0]).unwrap();
     let run = |precision: Precision| {
-        let mut params = Params::default();
-        params.precision = precision;
+        let params = Params {
+            precision,
+            ..Params::default()
+        };
         let methods = [Method::RoninResnet, Method::Res2netCbam];
         replay(
             &bag,
