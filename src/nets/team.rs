@@ -5,9 +5,11 @@
 //! in those gaps (measured: ~15 % of the CPU in the scheduler, and two threads barely faster
 //! than one). These helpers spin for a while after each product, so the next one starts at
 //! once, and park on a condition variable when the stream pauses (a live node between windows).
+//! Parts are claimed, not assigned: the caller runs whatever no helper has started, so a helper
+//! that the OS has not scheduled yet (a busy node) delays nothing.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, OnceLock, TryLockError};
 use std::time::{Duration, Instant};
 
@@ -15,30 +17,69 @@ use std::time::{Duration, Instant};
 /// one window, far shorter than the gap between windows of a 20 Hz stream.
 const SPIN: Duration = Duration::from_micros(200);
 
-/// The job being run: parts `1..parts` go to helpers `0..parts - 1`.
+/// The job being run.
+#[derive(Clone, Copy)]
 struct Job {
-    generation: usize,
-    /// Borrowed from the caller of [`Team::run`], which waits for every part before returning.
+    generation: u32,
+    /// Borrowed from the caller of [`Team::run`], which waits for every claimed part before
+    /// returning; a part can only be claimed while its job's generation is current.
     f: *const (dyn Fn(usize) + Sync),
     parts: usize,
 }
 
 struct Shared {
-    /// Set, with `generation` bumped, under this lock; cleared once every part has run.
+    /// Set under this lock; cleared once every part has run.
     job: Mutex<Option<Job>>,
     woken: Condvar,
     /// Helpers parked on `woken` (changed under `job`'s lock): no wake-up call when none is.
     parked: AtomicUsize,
-    /// The newest job's generation; a helper runs a part of each job once.
-    generation: AtomicUsize,
-    /// Helper parts of the current job not finished yet.
-    pending: AtomicUsize,
+    /// The current job's generation (high 32 bits) and its next unclaimed part (low 32).
+    claim: AtomicU64,
+    /// Parts of the current job finished.
+    done: AtomicUsize,
     panicked: AtomicBool,
 }
 
-// SAFETY: the job's closure is `Sync` and outlives its run (see `Job::f`).
+// SAFETY: the job's closure is `Sync` and outlives every run of it (see `Job::f`).
 unsafe impl Send for Shared {}
 unsafe impl Sync for Shared {}
+
+impl Shared {
+    /// Claims the next part of job `generation`, if it is current and has one left.
+    fn claim(&self, generation: u32, parts: usize) -> Option<usize> {
+        let mut v = self.claim.load(Ordering::Acquire);
+        loop {
+            let part = (v & u64::from(u32::MAX)) as usize;
+            if (v >> 32) as u32 != generation || part >= parts {
+                return None;
+            }
+            match self
+                .claim
+                .compare_exchange_weak(v, v + 1, Ordering::AcqRel, Ordering::Acquire)
+            {
+                Ok(_) => return Some(part),
+                Err(now) => v = now,
+            }
+        }
+    }
+
+    fn generation(&self) -> u32 {
+        (self.claim.load(Ordering::Acquire) >> 32) as u32
+    }
+
+    /// Runs parts of `job` until none is left unclaimed.
+    fn work(&self, job: Job) {
+        while let Some(part) = self.claim(job.generation, job.parts) {
+            // SAFETY: the part was claimed while its job was current, so `Team::run` is still
+            // waiting for it and the closure is alive.
+            let f = unsafe { &*job.f };
+            if catch_unwind(AssertUnwindSafe(|| f(part))).is_err() {
+                self.panicked.store(true, Ordering::Relaxed);
+            }
+            self.done.fetch_add(1, Ordering::Release);
+        }
+    }
+}
 
 pub struct Team {
     shared: &'static Shared,
@@ -59,16 +100,15 @@ impl Team {
             job: Mutex::new(None),
             woken: Condvar::new(),
             parked: AtomicUsize::new(0),
-            generation: AtomicUsize::new(0),
-            pending: AtomicUsize::new(0),
+            claim: AtomicU64::new(0),
+            done: AtomicUsize::new(0),
             panicked: AtomicBool::new(false),
         }));
         let helpers = (0..helpers)
             .take_while(|&i| {
-                // Parts go to helpers by index: stop at the first that cannot start.
                 std::thread::Builder::new()
                     .name(format!("product-{i}"))
-                    .spawn(move || help(shared, i))
+                    .spawn(move || help(shared))
                     .is_ok()
             })
             .count();
@@ -84,9 +124,8 @@ impl Team {
         self.helpers + 1
     }
 
-    /// Runs `f(0)..f(parts - 1)`, `f(0)` on the calling thread, the others on helpers, and
-    /// returns when all are done. Parts beyond the team's threads, or a team busy with another
-    /// caller's job, run on the calling thread.
+    /// Runs `f(0)..f(parts - 1)` on the calling thread and the helpers, and returns when all
+    /// are done. A team busy with another caller's job leaves all parts to the calling thread.
     pub fn run(&self, parts: usize, f: &(dyn Fn(usize) + Sync)) {
         let guard = match self.busy.try_lock() {
             Ok(g) => Some(g),
@@ -94,46 +133,46 @@ impl Team {
             Err(TryLockError::Poisoned(e)) => Some(e.into_inner()),
             Err(TryLockError::WouldBlock) => None,
         };
-        let shared_parts = match guard {
-            Some(_) => parts.min(self.threads()),
-            None => 1,
-        };
-        if shared_parts > 1 {
-            let shared = self.shared;
-            shared.pending.store(shared_parts - 1, Ordering::Relaxed);
-            // SAFETY of the lifetime: this call waits below for every helper part to finish
-            // before `f` goes out of scope.
-            let f: *const (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(f) };
-            {
-                let mut job = lock(&shared.job);
-                let generation = shared.generation.load(Ordering::Relaxed) + 1;
-                *job = Some(Job {
-                    generation,
-                    f,
-                    parts: shared_parts,
-                });
-                shared.generation.store(generation, Ordering::Release);
-                if shared.parked.load(Ordering::Relaxed) > 0 {
-                    shared.woken.notify_all();
-                }
-            }
-            // The helpers borrow `f`: wait for them even when this part panics.
-            let own = catch_unwind(AssertUnwindSafe(|| f_part(f, 0)));
-            while shared.pending.load(Ordering::Acquire) != 0 {
-                std::hint::spin_loop();
-            }
-            *lock(&shared.job) = None;
-            if let Err(panic) = own {
-                std::panic::resume_unwind(panic);
-            }
-            if shared.panicked.swap(false, Ordering::Relaxed) {
-                panic!("a product's helper thread panicked");
-            }
-        } else {
-            f(0);
+        if guard.is_none() || parts < 2 || self.helpers == 0 {
+            (0..parts).for_each(f);
+            return;
         }
-        for part in shared_parts..parts {
-            f(part);
+        let shared = self.shared;
+        // SAFETY of the lifetime: this call returns only once every claimed part is done, and
+        // no part can be claimed after that (the generation moves on with the next job).
+        let f: *const (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(f) };
+        let job = {
+            let mut slot = lock(&shared.job);
+            let job = Job {
+                generation: shared.generation().wrapping_add(1),
+                f,
+                parts,
+            };
+            shared.done.store(0, Ordering::Relaxed);
+            shared
+                .claim
+                .store(u64::from(job.generation) << 32, Ordering::Release);
+            *slot = Some(job);
+            if shared.parked.load(Ordering::Relaxed) > 0 {
+                shared.woken.notify_all();
+            }
+            job
+        };
+        shared.work(job);
+        let mut spins = 0u32;
+        while shared.done.load(Ordering::Acquire) < parts {
+            // A helper is finishing a part it claimed; yield if that takes long (it may have
+            // been preempted).
+            spins += 1;
+            if spins < 1 << 12 {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        *lock(&shared.job) = None;
+        if shared.panicked.swap(false, Ordering::Relaxed) {
+            panic!("a part of a shared product panicked");
         }
     }
 }
@@ -143,21 +182,16 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn f_part(f: *const (dyn Fn(usize) + Sync), part: usize) {
-    // SAFETY: `Team::run` keeps the closure alive until every part has run.
-    unsafe { (*f)(part) }
-}
-
-/// Helper `index`'s loop: wait for a job (spinning, then parked), run its part, report.
-fn help(shared: &'static Shared, index: usize) {
-    let mut seen = 0;
+/// A helper's loop: wait for a job (spinning, then parked) and work on it.
+fn help(shared: &'static Shared) {
+    let mut seen = shared.generation();
     loop {
         let since = Instant::now();
-        while shared.generation.load(Ordering::Acquire) == seen {
+        while shared.generation() == seen {
             if since.elapsed() > SPIN {
                 let mut job = lock(&shared.job);
                 shared.parked.fetch_add(1, Ordering::Relaxed);
-                while shared.generation.load(Ordering::Acquire) == seen {
+                while shared.generation() == seen {
                     job = shared.woken.wait(job).unwrap_or_else(|e| e.into_inner());
                 }
                 shared.parked.fetch_sub(1, Ordering::Relaxed);
@@ -165,25 +199,14 @@ fn help(shared: &'static Shared, index: usize) {
             }
             std::hint::spin_loop();
         }
-        let task = {
-            let job = lock(&shared.job);
-            match &*job {
-                Some(j) if j.generation != seen => {
-                    seen = j.generation;
-                    (index + 1 < j.parts).then_some(j.f)
-                }
-                // Finished without this helper (it had no part): wait for the next.
-                _ => {
-                    seen = shared.generation.load(Ordering::Acquire);
-                    None
-                }
+        let job = *lock(&shared.job);
+        match job {
+            Some(job) => {
+                seen = job.generation;
+                shared.work(job);
             }
-        };
-        if let Some(f) = task {
-            if catch_unwind(AssertUnwindSafe(|| f_part(f, index + 1))).is_err() {
-                shared.panicked.store(true, Ordering::Relaxed);
-            }
-            shared.pending.fetch_sub(1, Ordering::Release);
+            // Finished before this helper looked.
+            None => seen = shared.generation(),
         }
     }
 }
