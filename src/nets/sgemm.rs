@@ -297,6 +297,50 @@ mod avx512 {
     use super::super::team::Team;
     use super::{KC, MR, NR, Strided, Weights, tile_use};
 
+    /// The register tile both kernels share: `$steps` steps, each loading B's four vectors
+    /// (`$lanes(step, v)`) and updating every row's four accumulators with its A operand
+    /// (`$broadcast(step, r)`) through `$madd(acc, a, b)`. 24 named accumulators: as an array,
+    /// LLVM spilled part of it to the stack every step.
+    macro_rules! tile_steps {
+        ($steps:expr, $lanes:expr, $broadcast:expr, $madd:expr) => {{
+            let (lanes, broadcast, madd) = ($lanes, $broadcast, $madd);
+            let z = _mm512_setzero_ps();
+            let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
+            let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
+            let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
+            let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
+            let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
+            let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
+            for s in 0..$steps {
+                let (b0, b1, b2, b3) = (lanes(s, 0), lanes(s, 1), lanes(s, 2), lanes(s, 3));
+                // One row of the tile: A's operand for row r against B's four vectors.
+                let row = |r: usize, c: (__m512, __m512, __m512, __m512)| {
+                    let a = broadcast(s, r);
+                    (
+                        madd(c.0, a, b0),
+                        madd(c.1, a, b1),
+                        madd(c.2, a, b2),
+                        madd(c.3, a, b3),
+                    )
+                };
+                (c00, c01, c02, c03) = row(0, (c00, c01, c02, c03));
+                (c10, c11, c12, c13) = row(1, (c10, c11, c12, c13));
+                (c20, c21, c22, c23) = row(2, (c20, c21, c22, c23));
+                (c30, c31, c32, c33) = row(3, (c30, c31, c32, c33));
+                (c40, c41, c42, c43) = row(4, (c40, c41, c42, c43));
+                (c50, c51, c52, c53) = row(5, (c50, c51, c52, c53));
+            }
+            [
+                [c00, c01, c02, c03],
+                [c10, c11, c12, c13],
+                [c20, c21, c22, c23],
+                [c30, c31, c32, c33],
+                [c40, c41, c42, c43],
+                [c50, c51, c52, c53],
+            ]
+        }};
+    }
+
     /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides; `weights` is A's packed
     /// layouts, when it has them.
     ///
@@ -558,49 +602,18 @@ mod avx512 {
         mr: usize,
         nr: usize,
     ) {
-        let z = _mm512_setzero_ps();
-        let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
-        let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
-        let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
-        let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
-        let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
-        let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
-        for q in 0..kp {
-            // SAFETY: the packed operands hold kp pairs of NR (b) and MR (a) values; a u32
-            // pair of bf16 and a 512-bit vector of them are the same bits as __m512bh.
-            unsafe {
-                let lanes = |v: usize| -> __m512bh {
-                    std::mem::transmute(_mm512_loadu_si512(b.add(q * NR + v * 16).cast()))
-                };
-                let (b0, b1, b2, b3) = (lanes(0), lanes(1), lanes(2), lanes(3));
-                let col = a.add(q * MR);
-                // One row of the tile: broadcast A's pair, four dot products of pairs.
-                macro_rules! dot_row {
-                    ($r:expr, $c0:ident, $c1:ident, $c2:ident, $c3:ident) => {
-                        let av: __m512bh =
-                            std::mem::transmute(_mm512_set1_epi32(*col.add($r) as i32));
-                        $c0 = _mm512_dpbf16_ps($c0, av, b0);
-                        $c1 = _mm512_dpbf16_ps($c1, av, b1);
-                        $c2 = _mm512_dpbf16_ps($c2, av, b2);
-                        $c3 = _mm512_dpbf16_ps($c3, av, b3);
-                    };
-                }
-                dot_row!(0, c00, c01, c02, c03);
-                dot_row!(1, c10, c11, c12, c13);
-                dot_row!(2, c20, c21, c22, c23);
-                dot_row!(3, c30, c31, c32, c33);
-                dot_row!(4, c40, c41, c42, c43);
-                dot_row!(5, c50, c51, c52, c53);
-            }
-        }
-        let acc = [
-            [c00, c01, c02, c03],
-            [c10, c11, c12, c13],
-            [c20, c21, c22, c23],
-            [c30, c31, c32, c33],
-            [c40, c41, c42, c43],
-            [c50, c51, c52, c53],
-        ];
+        // SAFETY: the packed operands hold kp pairs of NR (b) and MR (a) values; a u32 pair of
+        // bf16 and a 512-bit vector of them are the same bits as __m512bh.
+        let acc = tile_steps!(
+            kp,
+            |q: usize, v: usize| -> __m512bh {
+                unsafe { std::mem::transmute(_mm512_loadu_si512(b.add(q * NR + v * 16).cast())) }
+            },
+            |q: usize, r: usize| -> __m512bh {
+                unsafe { std::mem::transmute(_mm512_set1_epi32(*a.add(q * MR + r) as i32)) }
+            },
+            |acc, a, b| _mm512_dpbf16_ps(acc, a, b)
+        );
         // SAFETY: the tile's mr x nr corner lies inside C.
         unsafe { store(acc, c, view, mr, nr) };
     }
@@ -655,55 +668,20 @@ mod avx512 {
         mr: usize,
         nr: usize,
     ) {
-        // 24 named accumulators: as an array, LLVM spilled part of it to the stack every step.
-        let z = _mm512_setzero_ps();
-        let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
-        let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
-        let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
-        let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
-        let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
-        let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
-        for kk in 0..kc {
-            // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
-            unsafe {
-                macro_rules! lanes {
-                    ($q:expr) => {
-                        if HALF {
-                            let row = b.cast::<u16>().add(kk * NR + $q * 16);
-                            _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
-                        } else {
-                            _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + $q * 16))
-                        }
-                    };
+        // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+        let acc = tile_steps!(
+            kc,
+            |kk: usize, v: usize| unsafe {
+                if HALF {
+                    let row = b.cast::<u16>().add(kk * NR + v * 16);
+                    _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
+                } else {
+                    _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + v * 16))
                 }
-                let (b0, b1, b2, b3) = (lanes!(0), lanes!(1), lanes!(2), lanes!(3));
-                let col = a.add(kk * MR);
-                // One row of the tile: broadcast A's value, four multiply-adds.
-                macro_rules! fma_row {
-                    ($a:expr, $c0:ident, $c1:ident, $c2:ident, $c3:ident) => {
-                        let av = _mm512_set1_ps($a);
-                        $c0 = _mm512_fmadd_ps(av, b0, $c0);
-                        $c1 = _mm512_fmadd_ps(av, b1, $c1);
-                        $c2 = _mm512_fmadd_ps(av, b2, $c2);
-                        $c3 = _mm512_fmadd_ps(av, b3, $c3);
-                    };
-                }
-                fma_row!(*col.add(0), c00, c01, c02, c03);
-                fma_row!(*col.add(1), c10, c11, c12, c13);
-                fma_row!(*col.add(2), c20, c21, c22, c23);
-                fma_row!(*col.add(3), c30, c31, c32, c33);
-                fma_row!(*col.add(4), c40, c41, c42, c43);
-                fma_row!(*col.add(5), c50, c51, c52, c53);
-            }
-        }
-        let acc = [
-            [c00, c01, c02, c03],
-            [c10, c11, c12, c13],
-            [c20, c21, c22, c23],
-            [c30, c31, c32, c33],
-            [c40, c41, c42, c43],
-            [c50, c51, c52, c53],
-        ];
+            },
+            |kk: usize, r: usize| unsafe { _mm512_set1_ps(*a.add(kk * MR + r)) },
+            |acc, a, b| _mm512_fmadd_ps(a, b, acc)
+        );
         // SAFETY: the tile's mr x nr corner lies inside C.
         unsafe { store(acc, c, view, mr, nr) };
     }
