@@ -12,6 +12,7 @@ use crate::bag::{Bag, BagError};
 use crate::eval::{EvalConfig, EvalError, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::sgemm::Precision;
+use crate::nets::source::Inference;
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
 use crate::node::environment::Environment;
@@ -123,6 +124,22 @@ pub struct Engine {
     /// AVX512_BF16; else f32) or f32.
     #[arg(long, default_value = "auto")]
     pub precision: Precision,
+    /// Run each window N times, turned about the vertical by 360/N degree steps, and average
+    /// the velocities turned back (1: once). Cancels the networks' fixed-direction bias.
+    #[arg(long, default_value_t = 4)]
+    pub yaw_ensemble: usize,
+}
+
+impl Engine {
+    fn inference(&self) -> Result<Inference, CliError> {
+        if self.yaw_ensemble == 0 {
+            return Err(CliError::Usage("--yaw-ensemble must be at least 1".into()));
+        }
+        Ok(Inference {
+            precision: self.precision,
+            yaw_ensemble: self.yaw_ensemble,
+        })
+    }
 }
 
 #[derive(Debug, Args)]
@@ -290,7 +307,7 @@ fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
         return Err(CliError::Usage("--batch must be at least 1".into()));
     }
     params.pipeline.batch = common.batch;
-    params.precision = common.engine.precision;
+    params.inference = common.engine.inference()?;
     Ok(params)
 }
 
@@ -647,7 +664,7 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     init_logging(ros.log_level.as_deref())?;
     let env = Environment::from_env().map_err(NodeError::from)?;
     let mut params = resolve_params(args.params.as_ref(), ros)?;
-    params.precision = args.engine.precision;
+    params.inference = args.engine.inference()?;
     if let Some(m) = &args.method {
         params.method = m.parse::<Method>()?.name().into();
     }

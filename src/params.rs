@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::nets::sgemm::Precision;
+use crate::nets::source::Inference;
 use crate::node::NodeConfig;
 use crate::output::OutputConfig;
 use crate::pdr::PdrConfig;
@@ -27,10 +27,9 @@ pub struct Params {
     pub weights: WeightsPaths,
     /// The live node's queues and watchdog (replay ignores them).
     pub node: NodeConfig,
-    /// What the networks multiply in: the command line's `--precision`, not a ROS parameter (a
-    /// `get_parameters` reply holds no more values through RustDDS 0.15.1; see the README).
+    /// How the networks run: the command line's `--precision` and `--yaw-ensemble`.
     #[serde(skip)]
-    pub precision: Precision,
+    pub inference: Inference,
 }
 
 /// Where the networks' weights are. Relative paths are taken from the working directory if the
@@ -69,7 +68,7 @@ impl Default for Params {
             output: OutputConfig::default(),
             weights: WeightsPaths::default(),
             node: NodeConfig::default(),
-            precision: Precision::default(),
+            inference: Inference::default(),
         }
     }
 }

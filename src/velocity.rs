@@ -87,12 +87,12 @@ impl Method {
             Method::RoninResnet => Box::new(NetworkSource::load(
                 &params.weights.path(&params.weights.ronin_resnet),
                 self.name(),
-                params.precision,
+                params.inference,
             )?),
             Method::Res2netCbam => Box::new(NetworkSource::load(
                 &params.weights.path(&params.weights.res2net_cbam),
                 self.name(),
-                params.precision,
+                params.inference,
             )?),
         })
     }

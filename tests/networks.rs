@@ -165,8 +165,7 @@ fn a_network_drives_the_same_replay_pipeline() {
 #[test]
 fn shipped_weights_load_and_run() {
     use inertial_odometry::align::AlignedSample;
-    use inertial_odometry::nets::sgemm::Precision;
-    use inertial_odometry::nets::source::NetworkSource;
+    use inertial_odometry::nets::source::{Inference, NetworkSource};
     use inertial_odometry::params::WeightsPaths;
     use inertial_odometry::resample::Window;
     use inertial_odometry::velocity::VelocitySource;
@@ -185,7 +184,7 @@ fn shipped_weights_load_and_run() {
         (&paths.res2net_cbam, "res2net-cbam"),
     ] {
         let mut source =
-            NetworkSource::load(&paths.path(path), name, Precision::default()).unwrap();
+            NetworkSource::load(&paths.path(path), name, Inference::default()).unwrap();
         let error = source
             .info()
             .velocity_error
@@ -206,13 +205,18 @@ fn shipped_weights_load_and_run() {
 fn bf16_products_keep_the_shipped_networks_output() {
     use inertial_odometry::bag::Bag;
     use inertial_odometry::nets::sgemm::Precision;
+    use inertial_odometry::nets::source::Inference;
     use inertial_odometry::params::Params;
     use inertial_odometry::replay::{Topics, replay};
     use inertial_odometry::velocity::Method;
     let bag = Bag::open(&common::val_bags()[0]).unwrap();
     let run = |precision: Precision| {
         let params = Params {
-            precision,
+            // One pass a window: the ensemble would only average the same comparison.
+            inference: Inference {
+                precision,
+                yaw_ensemble: 1,
+            },
             ..Params::default()
         };
         let methods = [Method::RoninResnet, Method::Res2netCbam];
@@ -256,4 +260,60 @@ fn bf16_products_keep_the_shipped_networks_output() {
             assert!((x - y).abs() <= 0.02 * y, "{}: {name} {x} vs {y}", a.method);
         }
     }
+}
+
+/// The yaw ensemble turns with its input: a window turned by a quarter turn gives the velocity
+/// turned by a quarter turn (exactly, up to float rounding), which a single pass of a shipped
+/// network does not (its output carries a bias fixed in the window's frame).
+#[test]
+fn the_yaw_ensemble_is_equivariant_where_a_single_pass_is_not() {
+    use inertial_odometry::align::AlignedSample;
+    use inertial_odometry::nets::sgemm::Precision;
+    use inertial_odometry::nets::source::{Inference, NetworkSource};
+    use inertial_odometry::params::WeightsPaths;
+    use inertial_odometry::resample::Window;
+    use inertial_odometry::velocity::VelocitySource;
+    use nalgebra::{UnitComplex, UnitQuaternion, Vector3};
+    let mut rng = inertial_odometry::rng::Rng::new(3, 4, 5);
+    let mut noise = |scale: f64| Vector3::from_fn(|_, _| scale * rng.normal());
+    let walk: Vec<AlignedSample> = (0..200)
+        .map(|i| {
+            let t = i as f64 / 200.0;
+            let step = (std::f64::consts::TAU * 1.8 * t).sin();
+            AlignedSample {
+                stamp_ns: i * 5_000_000,
+                gyro: Vector3::new(0.3 * step, 0.2, 0.1) + noise(0.05),
+                accel: Vector3::new(1.5 * step, 0.4 * step, 9.81 + 2.0 * step) + noise(0.2),
+                orientation: UnitQuaternion::identity(),
+            }
+        })
+        .collect();
+    let quarter = UnitComplex::new(std::f64::consts::FRAC_PI_2);
+    let turned: Vec<AlignedSample> = walk
+        .iter()
+        .map(|s| {
+            let (g, a) = (quarter * s.gyro.xy(), quarter * s.accel.xy());
+            AlignedSample {
+                gyro: Vector3::new(g.x, g.y, s.gyro.z),
+                accel: Vector3::new(a.x, a.y, s.accel.z),
+                ..*s
+            }
+        })
+        .collect();
+    let paths = WeightsPaths::default();
+    let mismatch = |yaw_ensemble: usize| {
+        let inference = Inference {
+            precision: Precision::F32,
+            yaw_ensemble,
+        };
+        let path = paths.path(&paths.ronin_resnet);
+        let mut source = NetworkSource::load(&path, "ronin-resnet", inference).unwrap();
+        let v = source.velocity(&Window { samples: &walk });
+        let w = source.velocity(&Window { samples: &turned });
+        assert!(v.norm() > 0.05, "{v}");
+        (quarter * v - w).norm()
+    };
+    let (single, ensemble) = (mismatch(1), mismatch(4));
+    assert!(ensemble < 1e-4, "ensemble off by {ensemble} m/s");
+    assert!(single > 1e-3, "single pass off by only {single} m/s");
 }
