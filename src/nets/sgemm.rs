@@ -372,12 +372,9 @@ mod avx512 {
         let panels = n.div_ceil(NR);
         // Few flops: threads cost more than they save (2^18 multiply-adds: ~7 µs on one core;
         // measured best of 2^15..2^23 for batch 1 on two threads).
-        let team = Team::global();
-        let threads = if threads && m * n * k >= 1 << 18 {
-            team.threads().min(panels)
-        } else {
-            1
-        };
+        // The team (and its helper threads) only for products worth sharing.
+        let team = (threads && m * n * k >= 1 << 18).then(Team::global);
+        let threads = team.map_or(1, |team| team.threads().min(panels));
         let per = panels.div_ceil(threads);
         let work = |t: usize| {
             let range = t * per..((t + 1) * per).min(panels);
@@ -400,7 +397,10 @@ mod avx512 {
                 }
             }
         };
-        team.run(threads, &work);
+        match team {
+            Some(team) => team.run(threads, &work),
+            None => work(0),
+        }
     }
 
     /// The product restricted to the column panels `panels` of C.
