@@ -208,6 +208,10 @@ pub struct Common {
     /// Short RTE horizon reported beside the 1-minute RTE, s.
     #[arg(long, default_value_t = 10.0)]
     pub rte_horizon: f64,
+    /// Seconds at the start of each bag left unscored while the orientation settles; the RoNIN
+    /// alignment is taken at the first frame after them (0: at the very first frame).
+    #[arg(long, default_value_t = 3.0)]
+    pub settle: f64,
     /// Write the table as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -316,9 +320,13 @@ fn scoring(common: &Common) -> Result<Scoring, CliError> {
     if !(common.rte_horizon.is_finite() && common.rte_horizon > 0.0) {
         return Err(CliError::Usage("--rte-horizon must be > 0".into()));
     }
+    if !(common.settle.is_finite() && common.settle >= 0.0) {
+        return Err(CliError::Usage("--settle must be >= 0".into()));
+    }
     Ok(Scoring {
         config: EvalConfig {
             rte_short_horizon: common.rte_horizon,
+            settle: common.settle,
             ..EvalConfig::default()
         },
         keep_frames: common.tum.is_some() || common.plot.is_some(),

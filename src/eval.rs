@@ -106,6 +106,13 @@ pub struct EvalConfig {
     pub rte_horizon: f64,
     /// The short RTE horizon the mocap room does not cap, s.
     pub rte_short_horizon: f64,
+    /// Seconds after the first window's start left unscored; the RoNIN alignment is taken at the
+    /// first frame after them. An orientation filter started with the recording (the shared
+    /// bags' Fusion AHRS, whose initialisation ramps its gain down over 3 s) swings its yaw
+    /// while it settles, by a median 11 and up to 198 degrees over the 63 shared bags (1-2
+    /// degrees in the next 3 s), and aligning on that one unsettled frame would turn the whole
+    /// scored trajectory by it. 0: RoNIN's protocol on the very first frame.
+    pub settle: f64,
 }
 
 impl Default for EvalConfig {
@@ -113,6 +120,7 @@ impl Default for EvalConfig {
         EvalConfig {
             rte_horizon: 60.0,
             rte_short_horizon: 10.0,
+            settle: 3.0,
         }
     }
 }
@@ -163,6 +171,8 @@ pub enum EvalError {
     NoOverlap,
     #[error("fewer than two outputs have ground truth")]
     TooShort,
+    #[error("no output with ground truth after the first {0} s (--settle)")]
+    Settling(f64),
 }
 
 /// RoNIN's RTE over `delta` frames (RMS of endpoint drift, Euclidean norm), kept over the last
@@ -245,8 +255,8 @@ pub const GROUND_TRUTH_MAX_LAG_NS: i64 = 30_000_000_000;
 pub struct Scorer {
     gt: GroundTruth,
     pending: VecDeque<Estimate>,
-    /// RoNIN's alignment, from the first estimate with ground truth: the yaw of
-    /// gt_orientation * game_rotation^-1 and the translation onto the ground truth there.
+    /// RoNIN's alignment, from the first estimate with ground truth after the settling time: the
+    /// yaw of gt_orientation * game_rotation^-1 and the translation onto the ground truth there.
     alignment: Option<(Rotation2<f64>, Vector2<f64>)>,
     rte: Drift,
     rte_short: Drift,
@@ -259,6 +269,10 @@ pub struct Scorer {
     gt_length: f64,
     /// Every scored frame, when asked for (TUM export, plots).
     kept: Option<Vec<Frame>>,
+    settle_ns: i64,
+    /// The first estimate's window start, and whether an estimate was left unscored settling.
+    start_ns: Option<i64>,
+    settling: bool,
 }
 
 impl Scorer {
@@ -295,6 +309,9 @@ impl Scorer {
             length: 0.0,
             gt_length: 0.0,
             kept: keep_frames.then(Vec::new),
+            settle_ns: (config.settle * 1e9) as i64,
+            start_ns: None,
+            settling: false,
         }
     }
 
@@ -323,12 +340,17 @@ impl Scorer {
     }
 
     fn score(&mut self, e: &Estimate) {
+        let start = *self.start_ns.get_or_insert(e.window_first_ns);
         let Some(truth) = self.gt.position_at(e.stamp_ns) else {
             return;
         };
         let Some(q) = self.gt.orientation_at(e.stamp_ns) else {
             return;
         };
+        if e.stamp_ns < start + self.settle_ns {
+            self.settling = true;
+            return;
+        }
         // The yaw of the mocap frame relative to this window's game frame.
         let to_gt = Rotation2::new(yaw(&(q * e.orientation.inverse())));
         let (r, t) = *self
@@ -366,7 +388,11 @@ impl Scorer {
     pub fn finish(mut self) -> Result<Evaluation, EvalError> {
         self.score_ready(true);
         let (Some(first), Some(last)) = (self.first, self.last) else {
-            return Err(EvalError::NoOverlap);
+            return Err(if self.settling {
+                EvalError::Settling(self.settle_ns as f64 * 1e-9)
+            } else {
+                EvalError::NoOverlap
+            });
         };
         // One ATE term a scored frame.
         let n = self.ate.n;
@@ -478,6 +504,37 @@ mod tests {
     }
 
     #[test]
+    fn the_alignment_waits_for_the_orientation_to_settle() {
+        let gt = straight_gt(120.0, 1.0);
+        // The orientation's yaw is 0.8 rad off in the first 2 s, as a filter started with the
+        // recording does; the velocities are right in the settled frame throughout.
+        let mut settling = estimates(119.0, 1.0);
+        for e in settling.iter_mut().filter(|e| e.stamp_ns < 2_000_000_000) {
+            e.orientation = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.8) * e.orientation;
+        }
+        let settled = evaluate(&settling, &gt, &EvalConfig::default()).unwrap();
+        assert!(settled.metrics.ate < 1e-9, "{:?}", settled.metrics);
+        assert!(settled.frames[0].stamp_ns >= 3_000_000_000);
+        let first_frame = EvalConfig {
+            settle: 0.0,
+            ..EvalConfig::default()
+        };
+        let turned = evaluate(&settling, &gt, &first_frame).unwrap();
+        assert!(turned.metrics.ate > 10.0, "{:?}", turned.metrics);
+        // Every later velocity turned by the 0.8 rad of the first frame: 2 sin(0.4) m/s off.
+        assert!(turned.metrics.vel_rmse > 0.7, "{:?}", turned.metrics);
+        // A run no longer than the settling time has nothing to score, and says so.
+        let long = EvalConfig {
+            settle: 200.0,
+            ..EvalConfig::default()
+        };
+        assert_eq!(
+            evaluate(&settling, &gt, &long).unwrap_err(),
+            EvalError::Settling(200.0)
+        );
+    }
+
+    #[test]
     fn standing_still_scores_the_distance_walked() {
         let gt = straight_gt(120.0, 1.0);
         let e = evaluate(&estimates(119.0, 0.0), &gt, &EvalConfig::default()).unwrap();
@@ -495,6 +552,7 @@ mod tests {
         let config = EvalConfig {
             rte_horizon: 3.0,
             rte_short_horizon: 1.0,
+            settle: 0.0,
         };
         let run = estimates(2.0, 0.0);
         assert_eq!(run.len(), 30);
@@ -576,7 +634,11 @@ mod tests {
         let holed = GroundTruth::new(poses.into(), 0.25);
         assert!(holed.position_at(5_500_000_000).is_none());
         assert!(holed.position_at(4_000_000_000).is_some());
-        let e = evaluate(&estimates(19.0, 1.0), &holed, &EvalConfig::default()).unwrap();
+        let first_frame = EvalConfig {
+            settle: 0.0,
+            ..EvalConfig::default()
+        };
+        let e = evaluate(&estimates(19.0, 1.0), &holed, &first_frame).unwrap();
         assert_eq!(e.metrics.frames, estimates(19.0, 1.0).len() - 20);
     }
 

@@ -35,22 +35,20 @@ fn perfect_velocities_reproduce_the_ground_truth() {
             .unwrap()
             .metrics;
         // What remains is the game rotation vector's yaw drift against RoNIN's single alignment
-        // at the first output (tens of degrees over two minutes in some of these bags).
+        // once it has settled (tens of degrees over two minutes in some of these bags).
         // Window means smooth the phone's sway out of the path, and little else.
         // In each window's own frame nothing is left but interpolation: eval and targets agree.
         assert!(m.vel_rmse_window < 0.02, "{}: {m:?}", s.name);
         let ratio = m.length / m.gt_length;
         assert!((0.8..=1.0).contains(&ratio), "{}: {m:?}", s.name);
         // The game rotation vector of Jakob_Nexus5_Dist_Texting turns ~110 degrees against the
-        // mocap in its first 3 s, so RoNIN's alignment at the first output misleads every
-        // method that moves there; on the others perfect velocities beat standing still.
-        if s.name != "Jakob_Nexus5_Dist_Texting" {
-            assert!(m.ate < 0.7 * zero.ate, "{}: {m:?} vs {zero:?}", s.name);
-            assert!(
-                m.vel_rmse < 0.7 * zero.vel_rmse,
-                "{}: {m:?} vs {zero:?}",
-                s.name
-            );
-        }
+        // mocap in its first 3 s, while its AHRS settles: aligned after that, perfect
+        // velocities beat standing still there too.
+        assert!(m.ate < 0.7 * zero.ate, "{}: {m:?} vs {zero:?}", s.name);
+        assert!(
+            m.vel_rmse < 0.7 * zero.vel_rmse,
+            "{}: {m:?} vs {zero:?}",
+            s.name
+        );
     }
 }

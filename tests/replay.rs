@@ -129,9 +129,11 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     let whole = evaluate(estimates, &gt, &EvalConfig::default()).unwrap();
     assert_eq!(e.metrics, whole.metrics);
     assert_eq!(e.frames, whole.frames);
+    // Scored from the end of the settling time on.
+    let settled = estimates[0].window_first_ns + (EvalConfig::default().settle * 1e9) as i64;
     let mut sum = 0.0;
     let mut n = 0;
-    for est in estimates {
+    for est in estimates.iter().filter(|e| e.stamp_ns >= settled) {
         if let (Some(a), Some(b)) = (
             gt.position_at(est.window_first_ns),
             gt.position_at(est.window_last_ns),
@@ -168,6 +170,9 @@ fn eval_prints_every_bag_and_writes_the_json() {
         "zero,pdr",
         "--json",
         json.to_str().unwrap(),
+        // method.md's figures below align on the very first frame, as RoNIN does.
+        "--settle",
+        "0",
     ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("summary over 12 bags"), "{text}");
