@@ -192,6 +192,10 @@ pub struct TrainArgs {
     /// saturates when running; 0: the paper's recipe
     #[arg(long, default_value_t = 0.0)]
     pub augment_clip: f64,
+    /// Add to each window's gyro a spin about the vertical, up to this many rad/s at 0.5-3.5 Hz,
+    /// leaving the accelerometer (a phone turning in a loose pocket); 0: the paper's recipe
+    #[arg(long, default_value_t = 0.0)]
+    pub augment_spin: f64,
 }
 
 #[derive(Debug, Args)]
@@ -724,6 +728,9 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
             "--augment-clip: a share from 0 to 1".into(),
         ));
     }
+    if !(0.0..=30.0).contains(&args.augment_spin) {
+        return Err(CliError::Usage("--augment-spin: rad/s from 0 to 30".into()));
+    }
     let config = TrainConfig {
         architecture: architecture(args)?,
         train_dir: args.train_dir.clone(),
@@ -741,6 +748,7 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         init: args.init.clone(),
         augment_tilt: args.augment_tilt.to_radians(),
         augment_clip: args.augment_clip,
+        augment_spin: args.augment_spin,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

@@ -134,6 +134,7 @@ impl Sequence {
     /// Writes the window's input, channel-major (`[6, window]`), as `augment` changes it.
     pub fn write_input(&self, start: usize, window: usize, augment: &Augment, out: &mut Vec<f32>) {
         let turn = augment.rotation();
+        let t0 = self.samples[start].stamp_ns;
         let rotated: Vec<[f64; 6]> = self.samples[start..start + window]
             .iter()
             .map(|p| {
@@ -145,7 +146,10 @@ impl Sequence {
                     None => p.accel,
                 };
                 let (g, a) = (turn * p.gyro, turn * accel);
-                [g.x, g.y, g.z, a.x, a.y, a.z]
+                let spin = augment
+                    .spin
+                    .map_or(0.0, |s| s.rate((p.stamp_ns - t0) as f64 * 1e-9));
+                [g.x, g.y, g.z + spin, a.x, a.y, a.z]
             })
             .collect();
         for ch in 0..6 {
@@ -155,8 +159,8 @@ impl Sequence {
 }
 
 /// What training does to a window's input. The yaw turns the target too (the heading is
-/// arbitrary); the tilt and the clipping do not (they imitate sensor faults the target does not
-/// see).
+/// arbitrary); the tilt, the clipping and the spin do not (they imitate sensor faults and carry
+/// motions the target does not see).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Augment {
     /// About the vertical, rad.
@@ -167,6 +171,23 @@ pub struct Augment {
     /// Each body-frame accelerometer axis clamped to this range, m/s^2: a phone whose
     /// accelerometer saturates (the Nexus 5 at 2 g) in the running and swinging windows.
     pub clip: Option<f64>,
+    /// An extra rotation of the phone about the vertical through its accelerometer, which
+    /// changes the gyro but not the specific force: a phone turning in a loose pocket.
+    pub spin: Option<Spin>,
+}
+
+/// A rotation rate about the vertical, `amplitude * sin(TAU * hz * t + phase)`, rad/s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spin {
+    pub amplitude: f64,
+    pub hz: f64,
+    pub phase: f64,
+}
+
+impl Spin {
+    fn rate(&self, t: f64) -> f64 {
+        self.amplitude * (std::f64::consts::TAU * self.hz * t + self.phase).sin()
+    }
 }
 
 impl Augment {
@@ -270,5 +291,27 @@ mod tests {
         s.write_input(0, 200, &clip, &mut x);
         assert!((x[1000] - 5.0).abs() < 1e-5, "{}", x[1000]);
         assert!((x[800] - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn spin_turns_the_vertical_gyro_only() {
+        let s = sequence();
+        let (mut plain, mut spun) = (Vec::new(), Vec::new());
+        s.write_input(0, 200, &Augment::default(), &mut plain);
+        let spin = Augment {
+            spin: Some(Spin {
+                amplitude: 3.0,
+                hz: 2.0,
+                phase: 0.5,
+            }),
+            ..Augment::default()
+        };
+        s.write_input(0, 200, &spin, &mut spun);
+        // Sample 40 is 0.2 s into the window (5 ms apart): 3 sin(0.8 pi + 0.5) on gyro z.
+        let expected = 3.0 * (0.8 * std::f64::consts::PI + 0.5).sin();
+        assert!(((spun[400 + 40] - plain[400 + 40]) as f64 - expected).abs() < 1e-5);
+        for ch in [0, 1, 3, 4, 5] {
+            assert_eq!(spun[ch * 200..][..200], plain[ch * 200..][..200]);
+        }
     }
 }

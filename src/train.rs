@@ -17,7 +17,7 @@ use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 use crate::bag::BagError;
-use crate::dataset::{Augment, Sequence, WindowRef};
+use crate::dataset::{Augment, Sequence, Spin, WindowRef};
 use crate::eval::{EvalConfig, evaluate};
 use crate::imu::GRAVITY;
 use crate::nets::engine::{Act, FastNet};
@@ -56,6 +56,10 @@ pub struct TrainConfig {
     /// paper's recipe: none).
     #[serde(default)]
     pub augment_clip: f64,
+    /// Largest amplitude of the extra spin about the vertical added to a window's gyro, rad/s
+    /// (0, the paper's recipe: none).
+    #[serde(default)]
+    pub augment_spin: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -191,8 +195,12 @@ fn batch_tensors(
     )
 }
 
+/// Frequencies of the augmentation's spin, Hz: from half the walking stride rate to the running
+/// step rate.
+const SPIN_HZ: std::ops::Range<f64> = 0.5..3.5;
+
 /// The epoch's draws: `count` windows, start jittered by up to +-stride/2, random yaw, and the
-/// tilt and clipping asked for.
+/// tilt, clipping and spin asked for.
 fn draw_epoch(
     sequences: &[Sequence],
     windows: &[WindowRef],
@@ -223,9 +231,19 @@ fn draw_epoch(
             };
             let clip = (config.augment_clip > 0.0 && rng.unit() < config.augment_clip)
                 .then_some(2.0 * GRAVITY);
+            let spin = (config.augment_spin > 0.0).then(|| Spin {
+                amplitude: rng.unit() * config.augment_spin,
+                hz: SPIN_HZ.start + rng.unit() * (SPIN_HZ.end - SPIN_HZ.start),
+                phase: rng.unit() * std::f64::consts::TAU,
+            });
             Draw {
                 window: if valid { jittered } else { base },
-                augment: Augment { yaw, tilt, clip },
+                augment: Augment {
+                    yaw,
+                    tilt,
+                    clip,
+                    spin,
+                },
             }
         })
         .collect()

@@ -51,6 +51,7 @@ fn config(root: &Path) -> TrainConfig {
         // Augmented, so resuming must also replay the augmentation's draws.
         augment_tilt: 0.05,
         augment_clip: 0.5,
+        augment_spin: 4.0,
     }
 }
 
