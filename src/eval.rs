@@ -115,6 +115,14 @@ pub struct EvalConfig {
     pub settle: f64,
 }
 
+impl EvalConfig {
+    /// The settling time in stream nanoseconds: outputs stamped before the first window's start
+    /// plus this go unscored.
+    pub fn settle_ns(&self) -> i64 {
+        (self.settle * 1e9) as i64
+    }
+}
+
 impl Default for EvalConfig {
     fn default() -> Self {
         EvalConfig {
@@ -309,7 +317,7 @@ impl Scorer {
             length: 0.0,
             gt_length: 0.0,
             kept: keep_frames.then(Vec::new),
-            settle_ns: (config.settle * 1e9) as i64,
+            settle_ns: config.settle_ns(),
             start_ns: None,
             settling: false,
         }

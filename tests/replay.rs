@@ -130,7 +130,7 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     assert_eq!(e.metrics, whole.metrics);
     assert_eq!(e.frames, whole.frames);
     // Scored from the end of the settling time on.
-    let settled = estimates[0].window_first_ns + (EvalConfig::default().settle * 1e9) as i64;
+    let settled = estimates[0].window_first_ns + EvalConfig::default().settle_ns();
     let mut sum = 0.0;
     let mut n = 0;
     for est in estimates.iter().filter(|e| e.stamp_ns >= settled) {

@@ -371,8 +371,8 @@ mod avx512 {
         };
         let panels = n.div_ceil(NR);
         // Few flops: threads cost more than they save (2^18 multiply-adds: ~7 µs on one core;
-        // measured best of 2^15..2^23 for batch 1 on two threads).
-        // The team (and its helper threads) only for products worth sharing.
+        // measured best of 2^15..2^23 for batch 1 on two threads), so smaller products do not
+        // even fetch the team (which would start its helper threads).
         let team = (threads && m * n * k >= 1 << 18).then(Team::global);
         let threads = team.map_or(1, |team| team.threads().min(panels));
         let per = panels.div_ceil(threads);
