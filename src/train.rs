@@ -233,7 +233,7 @@ fn draw_epoch(
                 .then_some(2.0 * GRAVITY);
             let spin = (config.augment_spin > 0.0).then(|| Spin {
                 amplitude: rng.unit() * config.augment_spin,
-                hz: SPIN_HZ.start + rng.unit() * (SPIN_HZ.end - SPIN_HZ.start),
+                hz: rng.uniform(SPIN_HZ.start, SPIN_HZ.end),
                 phase: rng.unit() * std::f64::consts::TAU,
             });
             Draw {
