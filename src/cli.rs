@@ -196,6 +196,15 @@ pub struct TrainArgs {
     /// leaving the accelerometer (a phone turning in a loose pocket); 0: the paper's recipe
     #[arg(long, default_value_t = 0.0)]
     pub augment_spin: f64,
+    /// Change each window's pace by up to this share (0.2: from 1/1.2 to 1.2 times as fast),
+    /// resampling it and scaling its rates, accelerations and target to match: walkers of other
+    /// cadences; 0: the paper's recipe
+    #[arg(long, default_value_t = 0.0)]
+    pub augment_stretch: f64,
+    /// Also save each epoch's weights as OUT/epochs/NETWORK-epNNN.bpk (f16, as shipped), to
+    /// select with `eval --params`
+    #[arg(long)]
+    pub keep_epochs: bool,
 }
 
 #[derive(Debug, Args)]
@@ -731,6 +740,11 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
     if !(0.0..=30.0).contains(&args.augment_spin) {
         return Err(CliError::Usage("--augment-spin: rad/s from 0 to 30".into()));
     }
+    if !(0.0..=1.0).contains(&args.augment_stretch) {
+        return Err(CliError::Usage(
+            "--augment-stretch: a share from 0 to 1".into(),
+        ));
+    }
     let config = TrainConfig {
         architecture: architecture(args)?,
         train_dir: args.train_dir.clone(),
@@ -749,6 +763,8 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         augment_tilt: args.augment_tilt.to_radians(),
         augment_clip: args.augment_clip,
         augment_spin: args.augment_spin,
+        augment_stretch: args.augment_stretch,
+        keep_epochs: args.keep_epochs,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

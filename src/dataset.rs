@@ -13,6 +13,7 @@ use nalgebra::{Rotation2, UnitQuaternion, Vector2, Vector3};
 use crate::align::{AlignedSample, yaw};
 use crate::bag::{Bag, BagError};
 use crate::eval::{GroundTruth, GtPose};
+use crate::imu::GRAVITY;
 use crate::integrate::Integrator;
 use crate::pipeline::{Estimate, PipelineConfig};
 use crate::replay::{GROUND_TRUTH_MAX_GAP, Sample, Samples, Topics};
@@ -134,21 +135,32 @@ impl Sequence {
     /// Writes the window's input, channel-major (`[6, window]`), as `augment` changes it.
     pub fn write_input(&self, start: usize, window: usize, augment: &Augment, out: &mut Vec<f32>) {
         let turn = augment.rotation();
+        let span = augment.span(window);
+        let rate = augment.rate(window);
         let t0 = self.samples[start].stamp_ns;
-        let rotated: Vec<[f64; 6]> = self.samples[start..start + window]
-            .iter()
-            .map(|p| {
-                let accel = match augment.clip {
-                    Some(range) => {
-                        let body = p.orientation.inverse() * p.accel;
-                        p.orientation * body.map(|v| v.clamp(-range, range))
+        let rotated: Vec<[f64; 6]> = (0..window)
+            .map(|k| {
+                let p = self.sample_at(start, span, k as f64 * rate);
+                // The stretched walk: rates scale by `rate`, accelerations beside gravity by its
+                // square.
+                let accel = match augment.span {
+                    Some(_) => {
+                        let gravity = Vector3::z() * GRAVITY;
+                        (p.accel - gravity) * (rate * rate) + gravity
                     }
                     None => p.accel,
                 };
-                let (g, a) = (turn * p.gyro, turn * accel);
+                let accel = match augment.clip {
+                    Some(range) => {
+                        let body = p.orientation.inverse() * accel;
+                        p.orientation * body.map(|v| v.clamp(-range, range))
+                    }
+                    None => accel,
+                };
+                let (g, a) = (turn * (p.gyro * rate), turn * accel);
                 let spin = augment
                     .spin
-                    .map_or(0.0, |s| s.rate((p.stamp_ns - t0) as f64 * 1e-9));
+                    .map_or(0.0, |s| s.rate((p.stamp_ns - t0) as f64 * 1e-9 / rate));
                 [g.x, g.y, g.z + spin, a.x, a.y, a.z]
             })
             .collect();
@@ -156,11 +168,34 @@ impl Sequence {
             out.extend(rotated.iter().map(|r| r[ch] as f32));
         }
     }
+
+    /// The sample `x` grid steps (fractional) into the `span` samples from `start`: rates and
+    /// accelerations interpolated linearly, the orientation of the nearer sample (it only
+    /// places the clipping axes). Whole `x` returns the grid sample itself.
+    fn sample_at(&self, start: usize, span: usize, x: f64) -> AlignedSample {
+        let i = (x.floor() as usize).min(span.saturating_sub(2));
+        let f = x - i as f64;
+        let (a, b) = (
+            &self.samples[start + i],
+            &self.samples[start + (i + 1).min(span - 1)],
+        );
+        let lerp = |u: Vector3<f64>, v: Vector3<f64>| u * (1.0 - f) + v * f;
+        AlignedSample {
+            stamp_ns: a.stamp_ns + ((b.stamp_ns - a.stamp_ns) as f64 * f).round() as i64,
+            gyro: lerp(a.gyro, b.gyro),
+            accel: lerp(a.accel, b.accel),
+            orientation: if f < 0.5 {
+                a.orientation
+            } else {
+                b.orientation
+            },
+        }
+    }
 }
 
 /// What training does to a window's input. The yaw turns the target too (the heading is
-/// arbitrary); the tilt, the clipping and the spin do not (they imitate sensor faults and carry
-/// motions the target does not see).
+/// arbitrary), and the stretch scales it; the tilt, the clipping and the spin do not (they
+/// imitate sensor faults and carry motions the target does not see).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Augment {
     /// About the vertical, rad.
@@ -174,6 +209,10 @@ pub struct Augment {
     /// An extra rotation of the phone about the vertical through its accelerometer, which
     /// changes the gyro but not the specific force: a phone turning in a loose pocket.
     pub spin: Option<Spin>,
+    /// The window drawn from this many samples of the recording instead of `window`, and
+    /// resampled to `window`: the same walk faster (a longer span) or slower. Rates and the
+    /// target scale by the span ratio, accelerations beside gravity by its square.
+    pub span: Option<usize>,
 }
 
 /// A rotation rate about the vertical, `amplitude * sin(TAU * hz * t + phase)`, rad/s.
@@ -191,6 +230,17 @@ impl Spin {
 }
 
 impl Augment {
+    /// Samples of the recording the window is drawn from.
+    pub fn span(&self, window: usize) -> usize {
+        self.span.unwrap_or(window)
+    }
+
+    /// How much faster the stretched walk is than the recorded one.
+    pub fn rate(&self, window: usize) -> f64 {
+        self.span
+            .map_or(1.0, |span| (span - 1) as f64 / (window - 1) as f64)
+    }
+
     /// Tilt first (in the recording's own frame), then the yaw.
     fn rotation(&self) -> UnitQuaternion<f64> {
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw)
@@ -313,5 +363,36 @@ mod tests {
         for ch in [0, 1, 3, 4, 5] {
             assert_eq!(spun[ch * 200..][..200], plain[ch * 200..][..200]);
         }
+    }
+
+    #[test]
+    fn a_stretch_is_the_same_walk_faster() {
+        let mut s = sequence();
+        for (i, p) in s.samples.iter_mut().enumerate() {
+            p.gyro.y = i as f64;
+        }
+        // 201 window samples from 301 recorded ones: 1.5 times as fast.
+        let faster = Augment {
+            span: Some(301),
+            ..Augment::default()
+        };
+        assert_eq!(faster.rate(201), 1.5);
+        let mut x = Vec::new();
+        s.write_input(0, 201, &faster, &mut x);
+        let at = |ch: usize, k: usize| x[ch * 201 + k] as f64;
+        // Window sample 3 is recording sample 4.5 (interpolated); rates scale by 1.5 ...
+        assert!((at(1, 3) - 4.5 * 1.5).abs() < 1e-5, "{}", at(1, 3));
+        assert!((at(0, 3) - 1.5).abs() < 1e-6);
+        // ... accelerations beside gravity by 2.25, and the window ends on the span's last sample.
+        assert!((at(4, 3) - 2.25).abs() < 1e-5);
+        assert!((at(5, 3) - ((9.8 - GRAVITY) * 2.25 + GRAVITY)).abs() < 1e-5);
+        assert!((at(1, 200) - 300.0 * 1.5).abs() < 1e-3);
+        // Unstretched, the input is the recording's own samples.
+        x.clear();
+        s.write_input(7, 200, &Augment::default(), &mut x);
+        assert_eq!(
+            x[200..400],
+            (7..207).map(|i| i as f32).collect::<Vec<_>>()[..]
+        );
     }
 }

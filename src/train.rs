@@ -60,6 +60,15 @@ pub struct TrainConfig {
     /// (0, the paper's recipe: none).
     #[serde(default)]
     pub augment_spin: f64,
+    /// Largest change of pace simulated per window, as a share: the window is drawn from
+    /// between 1/(1 + s) and 1 + s times its length of recording, log-uniformly, and resampled
+    /// (0, the paper's recipe: none).
+    #[serde(default)]
+    pub augment_stretch: f64,
+    /// Also save each epoch's weights (`epochs/NAME-epNNN.bpk`), for selecting by a full
+    /// `eval` rather than by the validation loss.
+    #[serde(default)]
+    pub keep_epochs: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -131,6 +140,8 @@ struct Files {
     model: PathBuf,
     optimizer: PathBuf,
     best: PathBuf,
+    epochs: PathBuf,
+    name: String,
 }
 
 impl Files {
@@ -140,7 +151,14 @@ impl Files {
             model: dir.join("checkpoint.bpk"),
             optimizer: dir.join("optimizer.bpk"),
             best: dir.join(format!("{name}.bpk")),
+            epochs: dir.join("epochs"),
+            name: name.to_string(),
         }
+    }
+
+    /// The weights kept of epoch `n` (1-based).
+    fn epoch(&self, n: usize) -> PathBuf {
+        self.epochs.join(format!("{}-ep{n:03}.bpk", self.name))
     }
 }
 
@@ -183,8 +201,9 @@ fn batch_tensors(
         let s = &sequences[d.window.sequence];
         s.write_input(d.window.start, config.window, &d.augment, &mut x);
         let t = s
-            .target(d.window.start, config.window, period)
-            .unwrap_or_default();
+            .target(d.window.start, d.augment.span(config.window), period)
+            .unwrap_or_default()
+            * d.augment.rate(config.window);
         let t = nalgebra::Rotation2::new(d.augment.yaw) * t;
         y.extend([t.x as f32, t.y as f32]);
     }
@@ -200,7 +219,7 @@ fn batch_tensors(
 const SPIN_HZ: std::ops::Range<f64> = 0.5..3.5;
 
 /// The epoch's draws: `count` windows, start jittered by up to +-stride/2, random yaw, and the
-/// tilt, clipping and spin asked for.
+/// tilt, clipping, spin and stretch asked for.
 fn draw_epoch(
     sequences: &[Sequence],
     windows: &[WindowRef],
@@ -210,6 +229,7 @@ fn draw_epoch(
     let mut rng = Rng::new(config.seed, epoch as u64, u64::MAX);
     let period = (1e9 / config.pipeline.rate_hz).round() as i64;
     let half = config.stride / 2;
+    let window = config.pipeline.window;
     (0..config.epoch_windows)
         .map(|_| {
             let base = windows[rng.below(windows.len())];
@@ -218,9 +238,16 @@ fn draw_epoch(
                 start: (base.start as i64 + offset).max(0) as usize,
                 ..base
             };
-            let valid = sequences[base.sequence]
-                .target(jittered.start, config.pipeline.window, period)
-                .is_some();
+            let fits = |start: usize, span: usize| {
+                sequences[base.sequence]
+                    .target(start, span, period)
+                    .is_some()
+            };
+            let start = if fits(jittered.start, window) {
+                jittered
+            } else {
+                base
+            };
             let yaw = rng.unit() * std::f64::consts::TAU;
             let tilt = if config.augment_tilt > 0.0 {
                 let axis = rng.unit() * std::f64::consts::TAU;
@@ -236,13 +263,22 @@ fn draw_epoch(
                 hz: rng.uniform(SPIN_HZ.start, SPIN_HZ.end),
                 phase: rng.unit() * std::f64::consts::TAU,
             });
+            // A stretch running past the recording's end or into a hole is left out.
+            let span = (config.augment_stretch > 0.0)
+                .then(|| {
+                    let most = (1.0 + config.augment_stretch).ln();
+                    let factor = rng.uniform(-most, most).exp();
+                    ((window - 1) as f64 * factor).round() as usize + 1
+                })
+                .filter(|&span| fits(start.start, span));
             Draw {
-                window: if valid { jittered } else { base },
+                window: start,
                 augment: Augment {
                     yaw,
                     tilt,
                     clip,
                     spin,
+                    span,
                 },
             }
         })
@@ -469,21 +505,26 @@ pub fn train(
         };
         log(&entry.line(config.epochs));
         state.history.push(entry);
+        let info = WeightsInfo {
+            architecture: config.architecture.clone(),
+            training: serde_json::json!({
+                "epoch": state.epoch + 1,
+                "train_seconds": state.seconds,
+                "val_loss": v.loss,
+                "val_ate_mean_m": v.ate,
+                "val_vel_rmse_mean": v.vel_rmse,
+                "config": config,
+            }),
+            velocity_error: Some(v.error),
+        };
+        if config.keep_epochs {
+            std::fs::create_dir_all(&files.epochs)
+                .map_err(|e| checkpoint_error(&files.epochs, e))?;
+            weights::save(&net, &info, &files.epoch(state.epoch + 1))?;
+        }
         if v.loss < state.best_val_loss {
             state.best_val_loss = v.loss;
             state.bad_epochs = 0;
-            let info = WeightsInfo {
-                architecture: config.architecture.clone(),
-                training: serde_json::json!({
-                    "epoch": state.epoch + 1,
-                    "train_seconds": state.seconds,
-                    "val_loss": v.loss,
-                    "val_ate_mean_m": v.ate,
-                    "val_vel_rmse_mean": v.vel_rmse,
-                    "config": config,
-                }),
-                velocity_error: Some(v.error),
-            };
             weights::save(&net, &info, &files.best)?;
         } else {
             state.bad_epochs += 1;

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use inertial_odometry::nets::weights::Architecture;
+use inertial_odometry::nets::weights::{self, Architecture};
 use inertial_odometry::nets::{RoninResNetConfig, inference_device};
 use inertial_odometry::pipeline::PipelineConfig;
 use inertial_odometry::train::{TrainConfig, TrainState, train};
@@ -52,6 +52,8 @@ fn config(root: &Path) -> TrainConfig {
         augment_tilt: 0.05,
         augment_clip: 0.5,
         augment_spin: 4.0,
+        augment_stretch: 0.2,
+        keep_epochs: true,
     }
 }
 
@@ -100,6 +102,14 @@ fn stopped_and_resumed_run_equals_an_uninterrupted_one() {
         net.forward(x).into_data().try_to_vec::<f32>().unwrap()
     };
     assert_eq!(velocities(&root.path().join("a")), velocities(&b));
+    // Each epoch's weights were kept, loadable as shipped weights, with that epoch's record.
+    for dir in [root.path().join("a"), b.clone()] {
+        for epoch in [1, 2] {
+            let path = dir.join(format!("epochs/ronin-resnet-ep00{epoch}.bpk"));
+            let (_, info) = weights::load(&path, "ronin-resnet", &inference_device()).unwrap();
+            assert_eq!(info.training["epoch"], epoch, "{}", path.display());
+        }
+    }
 
     // Resuming with other settings is refused.
     let mut other = config.clone();
@@ -122,6 +132,9 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
     let mut config = config(root.path());
     config.epochs = 1;
     config.learning_rate = 0.0;
+    // The shipped weights never saw a stretched window: a pace they were not trained on would
+    // blur what the frozen loss shows.
+    config.augment_stretch = 0.0;
     let shipped =
         std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("params/ronin-resnet.bpk");
     let train_loss = |config: &TrainConfig, dir: &str| {
