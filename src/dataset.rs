@@ -136,17 +136,17 @@ impl Sequence {
     pub fn write_input(&self, start: usize, window: usize, augment: &Augment, out: &mut Vec<f32>) {
         let turn = augment.rotation();
         let span = augment.span(window);
-        let rate = augment.rate(window);
+        let pace = augment.pace(window);
         let t0 = self.samples[start].stamp_ns;
         let rotated: Vec<[f64; 6]> = (0..window)
             .map(|k| {
-                let p = self.sample_at(start, span, k as f64 * rate);
-                // The stretched walk: rates scale by `rate`, accelerations beside gravity by its
+                let p = self.sample_at(start, span, k as f64 * pace);
+                // The stretched walk: rates scale by the pace, accelerations beside gravity by its
                 // square.
                 let accel = match augment.span {
                     Some(_) => {
                         let gravity = Vector3::z() * GRAVITY;
-                        (p.accel - gravity) * (rate * rate) + gravity
+                        (p.accel - gravity) * (pace * pace) + gravity
                     }
                     None => p.accel,
                 };
@@ -157,10 +157,10 @@ impl Sequence {
                     }
                     None => accel,
                 };
-                let (g, a) = (turn * (p.gyro * rate), turn * accel);
+                let (g, a) = (turn * (p.gyro * pace), turn * accel);
                 let spin = augment
                     .spin
-                    .map_or(0.0, |s| s.rate((p.stamp_ns - t0) as f64 * 1e-9 / rate));
+                    .map_or(0.0, |s| s.rate((p.stamp_ns - t0) as f64 * 1e-9 / pace));
                 [g.x, g.y, g.z + spin, a.x, a.y, a.z]
             })
             .collect();
@@ -236,7 +236,7 @@ impl Augment {
     }
 
     /// How much faster the stretched walk is than the recorded one.
-    pub fn rate(&self, window: usize) -> f64 {
+    pub fn pace(&self, window: usize) -> f64 {
         self.span
             .map_or(1.0, |span| (span - 1) as f64 / (window - 1) as f64)
     }
@@ -376,7 +376,7 @@ mod tests {
             span: Some(301),
             ..Augment::default()
         };
-        assert_eq!(faster.rate(201), 1.5);
+        assert_eq!(faster.pace(201), 1.5);
         let mut x = Vec::new();
         s.write_input(0, 201, &faster, &mut x);
         let at = |ch: usize, k: usize| x[ch * 201 + k] as f64;

@@ -203,7 +203,7 @@ fn batch_tensors(
         let t = s
             .target(d.window.start, d.augment.span(config.window), period)
             .unwrap_or_default()
-            * d.augment.rate(config.window);
+            * d.augment.pace(config.window);
         let t = nalgebra::Rotation2::new(d.augment.yaw) * t;
         y.extend([t.x as f32, t.y as f32]);
     }
