@@ -518,8 +518,6 @@ pub fn train(
             velocity_error: Some(v.error),
         };
         if config.keep_epochs {
-            std::fs::create_dir_all(&files.epochs)
-                .map_err(|e| checkpoint_error(&files.epochs, e))?;
             weights::save(&net, &info, &files.epoch(state.epoch + 1))?;
         }
         if v.loss < state.best_val_loss {
