@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::bag::{Bag, BagError};
-use crate::eval::{EvalConfig, EvalError, tum};
+use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::sgemm::Precision;
 use crate::nets::source::Inference;
@@ -53,7 +53,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Write a synthetic recording: a pedestrian carrying a phone, its IMU and true pose.
     Simulate(SimulateArgs),
-    /// Convert a public dataset's sequence (RoNIN, OxIOD) into a bag `replay` and `eval` run on.
+    /// Convert a public dataset's sequence (RoNIN, OxIOD, Indoor Location Competition) into a bag
+    /// `replay` and `eval` run on.
     Import(ImportArgs),
 }
 
@@ -63,14 +64,17 @@ pub enum Dataset {
     Ronin,
     /// An OxIOD data folder (syn/imuN.csv + syn/viN.csv): one bag per N, OUT/seqN.
     Oxiod,
+    /// An Indoor Location Competition 2.0 (or Kaggle Indoor Location & Navigation) trace, or a
+    /// folder of them (*.txt): one bag per trace, OUT/<site>_<floor>_<trace id>.
+    Ilc,
 }
 
 #[derive(Debug, Args)]
 pub struct ImportArgs {
     pub dataset: Dataset,
-    /// The dataset folder.
+    /// The dataset folder (ilc: a trace file or a folder of traces).
     pub dir: PathBuf,
-    /// Output bag (RoNIN) or directory of bags (OxIOD).
+    /// Output bag (RoNIN) or directory of bags (OxIOD, ILC).
     #[arg(long)]
     pub out: PathBuf,
     /// Replace output bags that exist.
@@ -205,6 +209,22 @@ pub struct TrainArgs {
     /// select with `eval --params`
     #[arg(long)]
     pub keep_epochs: bool,
+    /// Bags with waypoint ground truth (e.g. ../shared/data/ilc/train) trained on through
+    /// their legs beside the dense bags
+    #[arg(long)]
+    pub waypoint_train_dir: Option<PathBuf>,
+    /// Waypoint bags validated on beside --val-dir (e.g. ../shared/data/ilc/val)
+    #[arg(long)]
+    pub waypoint_val_dir: Option<PathBuf>,
+    /// Weight of the leg loss beside the dense MSE
+    #[arg(long, default_value_t = 1.0)]
+    pub leg_weight: f64,
+    /// Groups of consecutive legs (one bag, one yaw) per batch
+    #[arg(long, default_value_t = 4)]
+    pub leg_groups: usize,
+    /// Consecutive legs per group
+    #[arg(long, default_value_t = 4)]
+    pub legs_per_group: usize,
 }
 
 #[derive(Debug, Args)]
@@ -225,6 +245,16 @@ pub struct Common {
     /// alignment is taken at the first frame after them (0: at the very first frame).
     #[arg(long, default_value_t = 3.0)]
     pub settle: f64,
+    /// How the ground truth is scored: auto (waypoints when its poses lie over 1 s apart in the
+    /// median), dense (a track: ATE, RTE, velocity errors) or waypoints (at each fix).
+    #[arg(long, default_value = "auto")]
+    pub ground_truth: GroundTruthKind,
+    /// Waypoints: fixes after the first that the alignment's yaw is fitted to, at least ...
+    #[arg(long, default_value_t = 2)]
+    pub fit_legs: usize,
+    /// ... and at least up to the first fix this far from the first, m (0: fit_legs alone).
+    #[arg(long, default_value_t = 10.0)]
+    pub fit_distance: f64,
     /// Write the table as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -266,6 +296,10 @@ pub struct EvalArgs {
     /// Comma-separated velocity sources, e.g. zero,pdr.
     #[arg(long, default_value = "zero,pdr")]
     pub method: String,
+    /// Write each method's window velocity error, pooled over the dense bags, to this file (the
+    /// form of params/velocity-error.json, which the twist covariance of zero and pdr reads).
+    #[arg(long)]
+    pub velocity_error: Option<PathBuf>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -303,6 +337,8 @@ pub enum CliError {
     NoBags(PathBuf),
     #[error("{0}")]
     Usage(String),
+    #[error("{failed} of {total} traces not imported (see above)")]
+    TracesNotImported { failed: usize, total: usize },
     /// The run produced results, but a bag could not be read to its end.
     #[error("{0} bag(s) could not be read to the end (see above)")]
     Incomplete(usize),
@@ -336,10 +372,19 @@ fn scoring(common: &Common) -> Result<Scoring, CliError> {
     if !(common.settle.is_finite() && common.settle >= 0.0) {
         return Err(CliError::Usage("--settle must be >= 0".into()));
     }
+    if common.fit_legs == 0 {
+        return Err(CliError::Usage("--fit-legs must be at least 1".into()));
+    }
+    if !(common.fit_distance.is_finite() && common.fit_distance >= 0.0) {
+        return Err(CliError::Usage("--fit-distance must be >= 0".into()));
+    }
     Ok(Scoring {
         config: EvalConfig {
             rte_short_horizon: common.rte_horizon,
             settle: common.settle,
+            ground_truth: common.ground_truth,
+            fit_legs: common.fit_legs,
+            fit_distance: common.fit_distance,
             ..EvalConfig::default()
         },
         keep_frames: common.tum.is_some() || common.plot.is_some(),
@@ -402,7 +447,7 @@ fn score(result: ReplayResult, common: &Common) -> Result<Vec<Row>, CliError> {
         rows.push(Row {
             bag: result.bag.clone(),
             method: method.to_string(),
-            metrics: e.metrics,
+            metrics: e.score,
         });
         runs.push(plot::Run {
             method: method.to_string(),
@@ -634,6 +679,13 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         rows.extend(score(r, &args.common)?);
     }
     emit(&rows, &scoring.config, &args.common)?;
+    if let Some(path) = &args.velocity_error {
+        let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
+        let value = report::velocity_errors(&rows, &format!("inertial_odometry {command}"));
+        let text = serde_json::to_string_pretty(&value).unwrap_or_else(|_| "{}".into());
+        write_file(path, &format!("{text}\n"))?;
+        eprintln!("wrote {}", path.display());
+    }
     if interrupt.load(Ordering::Relaxed) {
         return Err(CliError::Interrupted);
     }
@@ -745,6 +797,9 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
             "--augment-stretch: a share from 0 to 1".into(),
         ));
     }
+    if !(args.leg_weight.is_finite() && args.leg_weight >= 0.0) {
+        return Err(CliError::Usage("--leg-weight must be >= 0".into()));
+    }
     let config = TrainConfig {
         architecture: architecture(args)?,
         train_dir: args.train_dir.clone(),
@@ -765,6 +820,11 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         augment_spin: args.augment_spin,
         augment_stretch: args.augment_stretch,
         keep_epochs: args.keep_epochs,
+        waypoint_train_dir: args.waypoint_train_dir.clone(),
+        waypoint_val_dir: args.waypoint_val_dir.clone(),
+        leg_weight: args.leg_weight,
+        leg_groups: args.leg_groups,
+        legs_per_group: args.legs_per_group,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -864,6 +924,17 @@ fn import_one(recording: &Recording, out: &Path, overwrite: bool) -> Result<(), 
     Ok(())
 }
 
+/// Reads one ILC trace, says what was cut, and writes its bag under `args.out`.
+fn import_trace(path: &Path, args: &ImportArgs) -> Result<(), CliError> {
+    let trace = import::ilc::read(path)?;
+    eprintln!("{}: {}", path.display(), trace.summary);
+    import_one(
+        &trace.recording,
+        &args.out.join(&trace.name),
+        args.overwrite,
+    )
+}
+
 pub fn run_import(args: &ImportArgs) -> Result<(), CliError> {
     match args.dataset {
         Dataset::Ronin => import_one(&import::ronin::read(&args.dir)?, &args.out, args.overwrite),
@@ -875,6 +946,29 @@ pub fn run_import(args: &ImportArgs) -> Result<(), CliError> {
                     &args.out.join(format!("seq{n}")),
                     args.overwrite,
                 )?;
+            }
+            Ok(())
+        }
+        Dataset::Ilc => {
+            let traces = import::ilc::traces(&args.dir)?;
+            if let [one] = traces.as_slice() {
+                return import_trace(one, args);
+            }
+            // A folder goes on past a trace it cannot import: a third of the competition's
+            // traces are too short for a bag.
+            let failed = traces
+                .iter()
+                .filter(|t| {
+                    import_trace(t, args)
+                        .inspect_err(|e| eprintln!("skipped: {e}"))
+                        .is_err()
+                })
+                .count();
+            if failed > 0 {
+                return Err(CliError::TracesNotImported {
+                    failed,
+                    total: traces.len(),
+                });
             }
             Ok(())
         }

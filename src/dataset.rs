@@ -5,6 +5,9 @@
 //! `eval` scores. It is expressed in the window's own game-rotation-vector frame, using the yaw
 //! between the mocap orientation and the game rotation vector at the window centre, so the drift
 //! of the game rotation vector's yaw does not leak into the targets.
+//!
+//! A bag whose ground truth is waypoint fixes has no such targets; it gives [`Leg`]s instead:
+//! the displacement between two fixes, and the windows that tile the time between them.
 
 use std::path::Path;
 
@@ -28,6 +31,27 @@ pub struct Sequence {
     /// Yaw from the game-rotation-vector frame to the mocap frame at each grid sample.
     gt_yaw: Vec<Option<f64>>,
     pub ground_truth: GroundTruth,
+    /// Legs between consecutive fixes, when the ground truth is waypoints.
+    pub legs: Vec<Leg>,
+}
+
+/// The walk between two waypoint fixes: `starts.len()` windows evenly spread over its `duration`,
+/// so that their mean velocities times `duration / starts.len()` add up to its displacement (each
+/// window covers its share of the leg, give or take half a window where the leg is not a whole
+/// number of windows long).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Leg {
+    pub starts: Vec<usize>,
+    pub duration: f64,
+    /// The true displacement, map frame (an unknown yaw away from the game frame), m.
+    pub displacement: Vector2<f64>,
+}
+
+impl Leg {
+    /// The time each window stands for, s.
+    pub fn dt(&self) -> f64 {
+        self.duration / self.starts.len() as f64
+    }
 }
 
 /// A window of a sequence: where it starts.
@@ -72,12 +96,18 @@ impl Sequence {
                 Some(yaw(&(q * s.orientation.inverse())))
             })
             .collect();
+        let legs = if ground_truth.sparse() {
+            legs(&samples, &ground_truth, config)
+        } else {
+            Vec::new()
+        };
         Ok(Sequence {
             name: bag.name(),
             samples,
             gt_position,
             gt_yaw,
             ground_truth,
+            legs,
         })
     }
 
@@ -193,6 +223,48 @@ impl Sequence {
     }
 }
 
+/// Legs between consecutive fixes whose windows lie on the grid without a hole. A window may
+/// reach past the recording by up to half a window (the first fix comes before the first
+/// sample); it is moved inside.
+fn legs(samples: &[AlignedSample], gt: &GroundTruth, config: &PipelineConfig) -> Vec<Leg> {
+    let window = config.window;
+    let period_ns = (1e9 / config.rate_hz).round() as i64;
+    let half_ns = (window as i64 - 1) * period_ns / 2;
+    let Some(last_start) = samples.len().checked_sub(window) else {
+        return Vec::new();
+    };
+    let start_for = |centre: i64| -> Option<usize> {
+        let i = samples.partition_point(|s| s.stamp_ns < centre - half_ns);
+        let i = i.min(last_start);
+        let (a, b) = (&samples[i], &samples[i + window - 1]);
+        let unbroken = b.stamp_ns - a.stamp_ns == (window as i64 - 1) * period_ns;
+        let near = (a.stamp_ns + half_ns - centre).abs() <= half_ns;
+        (unbroken && near).then_some(i)
+    };
+    let fixes: Vec<&GtPose> = gt.poses().collect();
+    fixes
+        .windows(2)
+        .filter_map(|w| {
+            let (a, b) = (w[0], w[1]);
+            let duration = (b.stamp_ns - a.stamp_ns) as f64 * 1e-9;
+            let window_s = window as f64 * period_ns as f64 * 1e-9;
+            let n = ((duration / window_s).round() as usize).max(1);
+            let starts = (0..n)
+                .map(|j| {
+                    let centre = a.stamp_ns
+                        + ((j as f64 + 0.5) / n as f64 * (b.stamp_ns - a.stamp_ns) as f64) as i64;
+                    start_for(centre)
+                })
+                .collect::<Option<Vec<usize>>>()?;
+            Some(Leg {
+                starts,
+                duration,
+                displacement: (b.position - a.position).xy(),
+            })
+        })
+        .collect()
+}
+
 /// What training does to a window's input. The yaw turns the target too (the heading is
 /// arbitrary), and the stretch scales it; the tilt, the clipping and the spin do not (they
 /// imitate sensor faults and carry motions the target does not see).
@@ -280,6 +352,47 @@ mod tests {
             gt_yaw: samples.iter().map(|_| Some(offset)).collect(),
             samples,
             ground_truth,
+            legs: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn legs_tile_the_time_between_fixes() {
+        // 20 s of a 200 Hz grid from 0.1 s, fixes at 0, 5.2, 9.0 and 20.3 s.
+        let samples: Vec<AlignedSample> = (0..4000)
+            .map(|i| AlignedSample {
+                stamp_ns: 100_000_000 + i * 5_000_000,
+                gyro: Vector3::zeros(),
+                accel: Vector3::new(0.0, 0.0, 9.8),
+                orientation: UnitQuaternion::identity(),
+            })
+            .collect();
+        let fix = |t: f64, x: f64| GtPose {
+            stamp_ns: (t * 1e9) as i64,
+            position: Vector3::new(x, 2.0 * x, 0.0),
+            orientation: UnitQuaternion::identity(),
+        };
+        let gt = GroundTruth::new(
+            vec![fix(0.0, 0.0), fix(5.2, 1.0), fix(9.0, 3.0), fix(20.3, 4.0)],
+            0.25,
+        );
+        assert!(gt.sparse());
+        let legs = legs(&samples, &gt, &PipelineConfig::default());
+        assert_eq!(legs.len(), 3);
+        // 5.2 s: five windows of 1.04 s; the first centred at 0.52 s starts on the first sample.
+        assert_eq!(legs[0].starts.len(), 5);
+        assert!((legs[0].dt() - 1.04).abs() < 1e-12);
+        assert_eq!(legs[0].starts[0], 0);
+        assert_eq!(legs[1].displacement, Vector2::new(2.0, 4.0));
+        // Centred at 5.2 + 3.8 / 8 s: its start (0.4975 s earlier) is grid sample 1016.
+        assert_eq!(legs[1].starts.len(), 4);
+        assert_eq!(legs[1].starts[0], 1016);
+        // The last window, centred at 19.786 s, would end after the grid: moved inside.
+        assert_eq!(*legs[2].starts.last().unwrap(), 4000 - 200);
+        for leg in &legs {
+            for &s in &leg.starts {
+                assert!(s + 200 <= samples.len());
+            }
         }
     }
 

@@ -171,10 +171,8 @@ impl VelocitySource for Pdr {
         *self = Pdr::new(self.config.clone(), self.rate_hz);
     }
 
-    /// Mean over the val bags with the default settings,
-    /// `inertial_odometry eval ../shared/data/tyrex/val --method pdr`.
     fn measured_rmse(&self) -> Option<f64> {
-        Some(0.992)
+        crate::velocity::measured(crate::velocity::Method::Pdr)
     }
 }
 

@@ -1,13 +1,14 @@
 //! Pictures of an evaluation (`eval --plot DIR`), as SVG: per bag, each method's aligned
 //! trajectory over the ground truth (the paper's Fig. 2), and box plots of ATE and RTE per method
-//! over all bags (Fig. 3).
+//! over all bags (Fig. 3). Bags with waypoint ground truth show the fixes, their waypoint ATE
+//! and their leg error.
 
 use std::path::{Path, PathBuf};
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::eval::Frame;
+use crate::eval::{Frame, Score};
 use crate::report::{self, Row};
 
 #[derive(Debug, thiserror::Error)]
@@ -214,7 +215,11 @@ pub fn box_plots(rows: &[Row], path: &Path) -> Result<(), PlotError> {
     let root = SVGBackend::new(path, (1200, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let panels = root.split_evenly((1, 2));
-    box_panel(&panels[0], rows, &methods, "ATE", |r| r.metrics.ate, path)?;
-    box_panel(&panels[1], rows, &methods, "RTE", |r| r.metrics.rte, path)?;
+    box_panel(&panels[0], rows, &methods, "ATE", |r| r.metrics.ate(), path)?;
+    let rte = |r: &Row| match r.metrics {
+        Score::Dense(m) => m.rte,
+        Score::Waypoints(m) => m.leg_error,
+    };
+    box_panel(&panels[1], rows, &methods, "RTE / leg error", rte, path)?;
     root.present().map_err(|e| err(&e))
 }

@@ -11,11 +11,11 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::bag::{Bag, BagError, BagMessage, BagWriter, Messages, TopicId, TopicInfo, TopicList};
-use crate::eval::{EvalConfig, EvalError, Evaluation, GtPose, Scorer};
+use crate::eval::{EvalConfig, EvalError, GtPose, Scored, Scorer};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
-use crate::output::{NoMeasuredError, Outputs};
+use crate::output::{NoMeasuredError, Outputs, velocity_std};
 use crate::params::Params;
 use crate::pipeline::{Counters, Estimate, Pipeline};
 use crate::velocity::Method;
@@ -91,7 +91,7 @@ pub struct Run {
     /// Every estimate, when [`Scoring::keep_estimates`] asked for them.
     pub estimates: Vec<Estimate>,
     /// Scored against the bag's ground truth; `None` when the bag has none.
-    pub evaluation: Option<Result<Evaluation, EvalError>>,
+    pub evaluation: Option<Result<Scored, EvalError>>,
 }
 
 /// What one replay produced. A damaged bag still yields everything read before the damage.
@@ -464,18 +464,23 @@ pub fn replay(
         lanes: methods
             .iter()
             .zip(sources)
-            .map(|(&method, source)| Lane {
-                method,
-                pipeline: Pipeline::new(&params.pipeline, source),
-                estimates: Vec::new(),
-                scorer: scored.then(|| {
-                    Scorer::new(
-                        &scoring.config,
-                        interval_s,
-                        GROUND_TRUTH_MAX_GAP,
-                        scoring.keep_frames,
-                    )
-                }),
+            .map(|(&method, source)| {
+                // The twist deviation the odometry of this source reports, to check it against.
+                let std = velocity_std(&params.output, source.measured_rmse()).ok();
+                Lane {
+                    method,
+                    scorer: scored.then(|| {
+                        Scorer::new(
+                            &scoring.config,
+                            interval_s,
+                            GROUND_TRUTH_MAX_GAP,
+                            scoring.keep_frames,
+                        )
+                        .with_velocity_std(std)
+                    }),
+                    pipeline: Pipeline::new(&params.pipeline, source),
+                    estimates: Vec::new(),
+                }
             })
             .collect(),
         out,

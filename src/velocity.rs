@@ -7,12 +7,36 @@ use std::fmt;
 use std::str::FromStr;
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
 use crate::nets::source::NetworkSource;
 use crate::nets::weights::WeightsError;
 use crate::params::Params;
 use crate::pdr::Pdr;
 use crate::resample::Window;
+
+/// Per-axis velocity error measured on validation bags (m/s): the odometry twist covariance.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VelocityError {
+    pub rmse: f64,
+    pub std_x: f64,
+    pub std_y: f64,
+    pub windows: usize,
+}
+
+/// The sources without weights have their error measured by `eval --velocity-error`, into this
+/// file (see its `command`); a network's is in its weights' `.json`.
+const MEASURED: &str = include_str!("../params/velocity-error.json");
+
+/// The measured error of `method` in [`MEASURED`]. The file is part of the build, so a missing
+/// entry is a build mistake that the tests catch, not a user's.
+pub(crate) fn measured(method: Method) -> Option<f64> {
+    static TABLE: std::sync::LazyLock<serde_json::Value> =
+        std::sync::LazyLock::new(|| serde_json::from_str(MEASURED).unwrap_or_default());
+    serde_json::from_value::<VelocityError>(TABLE["methods"][method.name()].clone())
+        .ok()
+        .map(|e| e.rmse)
+}
 
 pub trait VelocitySource: Send {
     /// Mean horizontal world-frame velocity (m/s) over the window. Windows arrive in time order.
@@ -45,9 +69,8 @@ impl VelocitySource for Zero {
         Vector2::zeros()
     }
 
-    /// Mean over the val bags, `inertial_odometry eval ../shared/data/tyrex/val --method zero`.
     fn measured_rmse(&self) -> Option<f64> {
-        Some(0.793)
+        measured(Method::Zero)
     }
 }
 

@@ -1,16 +1,20 @@
 //! `import ronin` and `import oxiod` on constructed files with known values: units, frames and
 //! quaternion order arrive as the bags' conventions want them, and `replay` runs on the result.
+//! `import ilc` on the shared raw traces gives back the shared bags made from them.
 
 mod common;
 
 use std::f64::consts::FRAC_PI_2;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::{python, python_script, run, run_ok};
 use inertial_odometry::bag::Bag;
+use inertial_odometry::eval::GtPose;
+use inertial_odometry::imu::ImuSample;
 use inertial_odometry::msgs::{Imu, PoseStamped, RosMessage};
+use inertial_odometry::replay::{Sample, Samples, Topics};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 fn decoded<M: RosMessage>(bag: &Path, topic: &str) -> Vec<M> {
@@ -226,5 +230,123 @@ fn oxiod_rows_that_do_not_match_are_clear_errors() {
     assert!(
         err.contains("20 rows but") && err.contains("has 10"),
         "{err}"
+    );
+}
+
+/// `../shared/data/ilc` beside the checkout.
+fn ilc() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ilc");
+    assert!(
+        p.join("raw").is_dir(),
+        "the shared ILC bags are expected at {} (../shared beside the checkout)",
+        p.display()
+    );
+    p
+}
+
+/// A bag's IMU samples and ground-truth poses, read as replay reads them.
+fn samples(bag: &Path) -> (Vec<ImuSample>, Vec<GtPose>) {
+    let bag = Bag::open(bag).expect("open bag");
+    let topics = Topics::default();
+    let (mut imu, mut gt) = (Vec::new(), Vec::new());
+    for sample in Samples::new(&bag, &topics).expect("bag topics") {
+        match sample.expect("read sample") {
+            Sample::Imu(s) => imu.push(s),
+            Sample::GroundTruth(p, _) => gt.push(p),
+        }
+    }
+    (imu, gt)
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+#[test]
+fn ilc_traces_import_as_the_shared_bags_were_made() {
+    let data = ilc();
+    let dir = tempfile::tempdir().unwrap();
+    // The competition's layout, whose folders name the bags as the shared ones are named.
+    let traces = dir.path().join("site2/F3/path_data_files");
+    std::fs::create_dir_all(&traces).unwrap();
+    let mut ids = Vec::new();
+    for entry in std::fs::read_dir(data.join("raw")).unwrap() {
+        let path = entry.unwrap().path();
+        std::fs::copy(&path, traces.join(path.file_name().unwrap())).unwrap();
+        ids.push(path.file_stem().unwrap().to_string_lossy().into_owned());
+    }
+    ids.sort();
+    assert_eq!(ids.len(), 3);
+    let out = dir.path().join("bags");
+    let o = run_ok(&[
+        "import",
+        "ilc",
+        traces.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    for id in &ids {
+        let name = format!("site2_F3_{id}");
+        let (imu, gt) = samples(&out.join(&name));
+        let (shared_imu, shared_gt) = samples(&data.join("val").join(&name));
+        // The whole trace is kept (no holes), nothing repeats and every line parses.
+        let said = log
+            .lines()
+            .find(|l| l.contains(&format!("{id}.txt: kept")))
+            .unwrap_or_else(|| panic!("no summary of {id}:\n{log}"));
+        assert!(!said.contains(", "), "{said}");
+        let stamps = |s: &[ImuSample]| s.iter().map(|s| s.stamp_ns).collect::<Vec<_>>();
+        assert_eq!(stamps(&imu), stamps(&shared_imu), "{name}");
+        for (a, b) in imu.iter().zip(&shared_imu) {
+            assert!((a.gyro - b.gyro).norm() < 1e-9, "{name}: {a:?} {b:?}");
+            assert!((a.accel - b.accel).norm() < 1e-9, "{name}: {a:?} {b:?}");
+        }
+        assert_eq!(gt.len(), shared_gt.len(), "{name}");
+        for (a, b) in gt.iter().zip(&shared_gt) {
+            assert_eq!(a.stamp_ns, b.stamp_ns, "{name}");
+            assert!(
+                (a.position - b.position).norm() < 1e-9,
+                "{name}: {a:?} {b:?}"
+            );
+            assert_eq!((a.position.z, a.orientation.angle()), (0.0, 0.0));
+        }
+        // The built-in AHRS against x-io Fusion: the yaw is arbitrary in both, so the tilt
+        // (gravity's direction in the body frame) is compared. Measured on the three traces:
+        // median 2.2, 2.5, 2.4 degrees, 95th percentile 4.1, 5.4, 3.5 (the largest, 7.5-12
+        // degrees, at the first sample, where ours starts level with the accelerometer and
+        // Fusion's initialisation is still turning).
+        let up = |s: &ImuSample| s.orientation.expect("orientation").inverse() * Vector3::z();
+        let mut tilt: Vec<f64> = imu
+            .iter()
+            .zip(&shared_imu)
+            .map(|(a, b)| up(a).angle(&up(b)).to_degrees())
+            .collect();
+        tilt.sort_by(f64::total_cmp);
+        let (median, p95, max) = (
+            percentile(&tilt, 0.5),
+            percentile(&tilt, 0.95),
+            tilt[tilt.len() - 1],
+        );
+        let said =
+            format!("{name}: tilt difference median {median:.2}, p95 {p95:.2}, max {max:.2} deg");
+        eprintln!("{said}");
+        assert!(median < 4.0 && p95 < 8.0, "{said}");
+    }
+
+    // A single trace outside that layout is named by its header's SiteID and FloorName.
+    let id = &ids[0];
+    let single = dir.path().join("single");
+    run_ok(&[
+        "import",
+        "ilc",
+        data.join("raw").join(format!("{id}.txt")).to_str().unwrap(),
+        "--out",
+        single.to_str().unwrap(),
+    ]);
+    let bag = single.join(format!("5dbc1d84c1eb61796cf7c010_F3_{id}"));
+    assert_eq!(
+        samples(&bag).0.len(),
+        samples(&out.join(format!("site2_F3_{id}"))).0.len()
     );
 }

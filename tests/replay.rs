@@ -7,7 +7,7 @@ use std::ops::ControlFlow;
 use common::tyrex;
 use inertial_odometry::bag::Bag;
 use inertial_odometry::dataset::Sequence;
-use inertial_odometry::eval::{EvalConfig, evaluate};
+use inertial_odometry::eval::{EvalConfig, Evaluation, Metrics, evaluate};
 use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage, TfMessage};
 use inertial_odometry::params::Params;
 use inertial_odometry::pipeline::PipelineConfig;
@@ -125,9 +125,19 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
         .unwrap()
         .ground_truth;
     let estimates = &r.runs[0].estimates;
-    let e = r.runs[0].evaluation.clone().unwrap().unwrap();
+    let scored = r.runs[0].evaluation.clone().unwrap().unwrap();
+    let e = Evaluation {
+        metrics: scored.score.dense().expect("a mocap track is dense"),
+        frames: scored.frames,
+    };
     let whole = evaluate(estimates, &gt, &EvalConfig::default()).unwrap();
-    assert_eq!(e.metrics, whole.metrics);
+    // The replay also checks the twist deviation zero reports; the rest is the same scoring.
+    assert!((0.0..=1.0).contains(&e.metrics.within_std));
+    let untold = Metrics {
+        within_std: f64::NAN,
+        ..e.metrics
+    };
+    assert_eq!(format!("{untold:?}"), format!("{:?}", whole.metrics));
     assert_eq!(e.frames, whole.frames);
     // Scored from the end of the settling time on.
     let settled = estimates[0].window_first_ns + EvalConfig::default().settle_ns();
@@ -246,7 +256,14 @@ fn ground_truth_may_be_odometry() {
             &mut |_| ControlFlow::Continue(()),
         )
         .unwrap();
-        r.runs[0].evaluation.clone().unwrap().unwrap().metrics
+        r.runs[0]
+            .evaluation
+            .clone()
+            .unwrap()
+            .unwrap()
+            .score
+            .dense()
+            .unwrap()
     };
     let odom_topics = Topics {
         imu: "/imu".into(),
@@ -369,4 +386,43 @@ fn sigint_during_replay_finalises_the_output_read_so_far() {
         .map(|e| e.unwrap().file_name())
         .collect();
     assert_eq!(left, vec![std::ffi::OsString::from("partial_run")]);
+}
+
+/// A bag with waypoint fixes (the shipped mall walk) replays, writes its output bag with the
+/// fixes copied, and is scored at the fixes; exit 0.
+#[test]
+fn a_waypoint_bag_is_scored_at_its_fixes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("walk-out");
+    let json = dir.path().join("walk.json");
+    let bag = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk");
+    let o = common::run_ok(&[
+        "replay",
+        bag.to_str().unwrap(),
+        "--method",
+        "pdr",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("waypoint ATE m"), "{text}");
+    assert_eq!(common::topic_count(&out, "/ground_truth/pose"), Some(8));
+    assert!(common::topic_count(&out, "/odom").unwrap() > 900);
+    let row = &common::read_json(&json)["bags"][0];
+    assert_eq!(row["ground_truth"], "waypoints");
+    assert_eq!(row["fixes"], 8);
+    // Forced dense, the same fixes (8 s apart) leave nothing to interpolate: a clear error.
+    let o = common::run(&[
+        "replay",
+        bag.to_str().unwrap(),
+        "--method",
+        "pdr",
+        "--ground-truth",
+        "dense",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no output overlaps the ground truth"), "{err}");
 }

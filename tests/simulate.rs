@@ -1,5 +1,5 @@
-//! `simulate`: its recordings resemble the shared real ones, the shipped demo bag is the documented
-//! simulation, and the README's main command runs on it.
+//! `simulate`: its recordings resemble the shared real ones and the shipped simulated bag is the
+//! documented simulation; and the README's main command runs on the shipped real walk.
 
 mod common;
 
@@ -148,14 +148,19 @@ fn the_demo_bag_is_the_documented_simulation() {
     assert!(bytes < 5_000_000, "bags/demo is {bytes} bytes");
 }
 
+/// The README's first command's bag: a real ILC mall walk with waypoint fixes.
+fn walk_bag() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk")
+}
+
 #[test]
-fn the_readme_main_command_scores_every_method_on_the_demo_bag() {
+fn the_readme_main_command_scores_every_method_on_the_real_walk() {
     let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("demo.json");
+    let json = dir.path().join("walk.json");
     let plots = dir.path().join("plots");
     let out = run_ok(&[
         "eval",
-        demo_bag().to_str().unwrap(),
+        walk_bag().to_str().unwrap(),
         "--method",
         "zero,pdr,ronin-resnet,res2net-cbam",
         "--json",
@@ -174,14 +179,36 @@ fn the_readme_main_command_scores_every_method_on_the_demo_bag() {
             .unwrap_or_else(|| panic!("{method} {key} missing:\n{text}"))
     };
     for method in ["zero", "pdr", "ronin-resnet", "res2net-cbam"] {
-        for key in ["ate", "rte", "rte_10s", "vel_rmse"] {
+        for key in [
+            "waypoint_ate",
+            "waypoint_ate_walk",
+            "leg_error",
+            "distance_ratio",
+        ] {
             let v = metric(method, key);
             assert!(v.is_finite() && v >= 0.0, "{method} {key} = {v}");
         }
+        assert_eq!(metric(method, "fixes"), 8.0, "every fix scored:\n{text}");
         assert!(text.contains(method), "{method} not in the table:\n{text}");
     }
-    // The plots: one trajectory figure with every method and the truth, and the box plots.
-    let svg = std::fs::read_to_string(plots.join("demo.trajectory.svg")).expect("trajectory plot");
+    assert!(text.contains("waypoint fixes"), "{text}");
+    // Standing still scores the RMS distance from the first fix: the manifest's 26.282 m.
+    assert!(
+        (metric("zero", "waypoint_ate") - 26.282).abs() < 5e-4,
+        "{text}"
+    );
+    assert_eq!(metric("zero", "distance_ratio"), 0.0);
+    // PDR counts this walker's steps well (its step length fits); each network beats standing
+    // still.
+    assert!(metric("pdr", "waypoint_ate") < 0.3 * metric("zero", "waypoint_ate"));
+    for net in ["ronin-resnet", "res2net-cbam"] {
+        assert!(
+            metric(net, "waypoint_ate") < 0.6 * metric("zero", "waypoint_ate"),
+            "{text}"
+        );
+    }
+    // The plots: one trajectory figure with every method and the fixes, and the box plots.
+    let svg = std::fs::read_to_string(plots.join("mall-walk.trajectory.svg")).expect("trajectory");
     for label in [
         "ground truth",
         "zero",
@@ -193,19 +220,10 @@ fn the_readme_main_command_scores_every_method_on_the_demo_bag() {
     ] {
         assert!(svg.contains(label), "trajectory plot lacks {label:?}");
     }
-    assert!(
-        svg.matches("<polyline").count() >= 5,
-        "a line per method and the truth"
-    );
     let boxes = std::fs::read_to_string(plots.join("boxplots.svg")).expect("box plots");
-    for label in ["ATE (m)", "RTE (m)", "ronin-resnet"] {
+    for label in ["ATE (m)", "RTE / leg error (m)", "ronin-resnet"] {
         assert!(boxes.contains(label), "box plots lack {label:?}");
     }
-    // The walker never stops for long: standing still cannot score well on its velocities.
-    assert!(metric("zero", "vel_rmse") > 0.6);
-    // The shipped RoNIN-ResNet, trained on real phones only, still tracks the simulated walker
-    // better than standing still.
-    assert!(metric("ronin-resnet", "vel_rmse") < 0.8 * metric("zero", "vel_rmse"));
 }
 
 #[test]

@@ -54,6 +54,11 @@ fn config(root: &Path) -> TrainConfig {
         augment_spin: 4.0,
         augment_stretch: 0.2,
         keep_epochs: true,
+        waypoint_train_dir: None,
+        waypoint_val_dir: None,
+        leg_weight: 1.0,
+        leg_groups: 4,
+        legs_per_group: 4,
     }
 }
 

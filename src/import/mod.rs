@@ -2,6 +2,7 @@
 //! gyro, specific force including gravity and the 6-axis orientation; `/ground_truth/pose`), so
 //! `replay`, `eval` and `train` run on them unchanged.
 
+pub mod ilc;
 pub mod oxiod;
 pub mod ronin;
 

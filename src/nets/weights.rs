@@ -42,14 +42,7 @@ impl Architecture {
     }
 }
 
-/// Per-axis velocity error measured on validation bags (m/s): the odometry twist covariance.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct VelocityError {
-    pub rmse: f64,
-    pub std_x: f64,
-    pub std_y: f64,
-    pub windows: usize,
-}
+pub use crate::velocity::VelocityError;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightsInfo {

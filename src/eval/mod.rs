@@ -7,7 +7,10 @@
 //! velocity.
 //!
 //! [`Scorer`] does it as the estimates and the ground truth stream by, in memory that does not
-//! grow with the recording, so an hour-long replay is scored as it is read.
+//! grow with the recording, so an hour-long replay is scored as it is read. Ground truth that is
+//! sparse fixes (a surveyor's waypoints) is scored at the fixes instead ([`waypoints`]).
+
+pub mod waypoints;
 
 use std::collections::VecDeque;
 
@@ -16,6 +19,7 @@ use serde::Serialize;
 
 use crate::align::yaw;
 use crate::pipeline::Estimate;
+use waypoints::{WaypointMetrics, Waypoints};
 
 /// One ground-truth pose (mocap), world frame of the recording.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,6 +76,24 @@ impl GroundTruth {
         self.poses.is_empty()
     }
 
+    pub fn poses(&self) -> impl Iterator<Item = &GtPose> {
+        self.poses.iter()
+    }
+
+    /// Waypoints rather than a track: poses more than [`waypoints::SPARSE_GAP_S`] apart in the
+    /// median.
+    pub fn sparse(&self) -> bool {
+        let mut gaps: Vec<i64> = self
+            .poses
+            .iter()
+            .zip(self.poses.iter().skip(1))
+            .map(|(a, b)| b.stamp_ns - a.stamp_ns)
+            .collect();
+        gaps.sort_unstable();
+        gaps.get(gaps.len() / 2)
+            .is_some_and(|&g| g as f64 * 1e-9 > waypoints::SPARSE_GAP_S)
+    }
+
     /// The two poses around `t` and the fraction between them, if ground truth covers `t`.
     fn bracket(&self, t: i64) -> Option<(&GtPose, &GtPose, f64)> {
         let i = self.poses.partition_point(|p| p.stamp_ns < t);
@@ -113,9 +135,50 @@ pub struct EvalConfig {
     /// degrees in the next 3 s), and aligning on that one unsettled frame would turn the whole
     /// scored trajectory by it. 0: RoNIN's protocol on the very first frame.
     pub settle: f64,
+    /// Whether the ground truth is a dense track or waypoints.
+    pub ground_truth: GroundTruthKind,
+    /// Fixes after the first that the waypoint alignment's yaw is fitted to, at least.
+    pub fit_legs: usize,
+    /// ... and at least up to the first fix this far from the first, m.
+    pub fit_distance: f64,
+}
+
+/// How a bag's ground truth is scored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GroundTruthKind {
+    /// Waypoints when its poses lie more than [`waypoints::SPARSE_GAP_S`] apart in the median,
+    /// dense otherwise.
+    #[default]
+    Auto,
+    /// A track (mocap): ATE, RTE and velocity errors at every output.
+    Dense,
+    /// Fixes: the waypoint metrics at each fix.
+    Waypoints,
+}
+
+impl std::str::FromStr for GroundTruthKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(GroundTruthKind::Auto),
+            "dense" => Ok(GroundTruthKind::Dense),
+            "waypoints" => Ok(GroundTruthKind::Waypoints),
+            _ => Err(format!(
+                "unknown ground-truth kind {s:?} (auto, dense or waypoints)"
+            )),
+        }
+    }
 }
 
 impl EvalConfig {
+    pub fn fit(&self) -> waypoints::Fit {
+        waypoints::Fit {
+            legs: self.fit_legs,
+            distance: self.fit_distance,
+        }
+    }
+
     /// The settling time in stream nanoseconds: outputs stamped before the first window's start
     /// plus this go unscored.
     pub fn settle_ns(&self) -> i64 {
@@ -129,6 +192,9 @@ impl Default for EvalConfig {
             rte_horizon: 60.0,
             rte_short_horizon: 10.0,
             settle: 3.0,
+            ground_truth: GroundTruthKind::Auto,
+            fit_legs: 2,
+            fit_distance: 10.0,
         }
     }
 }
@@ -149,6 +215,16 @@ pub struct Metrics {
     /// target and the heading the published twist is in, so the orientation source's yaw drift
     /// since the alignment does not count (`NaN` where no window has ground truth).
     pub vel_rmse_window: f64,
+    /// The window-frame error's RMS along each axis of the odometry frame, m/s: what the
+    /// twist's per-axis standard deviation claims to be.
+    pub vel_window_x: f64,
+    pub vel_window_y: f64,
+    /// Windows with ground truth at both ends (the velocity terms).
+    pub windows: usize,
+    /// Share of those windows' velocity components (x and y) whose error lies within the twist
+    /// standard deviation the odometry reports (about 68 % for a calibrated Gaussian; `NaN`
+    /// when the scorer was not told it).
+    pub within_std: f64,
     /// Horizontal path length of the scored estimate and of the ground truth at the same
     /// frames, m (their ratio shows a scale error).
     pub length: f64,
@@ -173,6 +249,44 @@ pub struct Evaluation {
     pub frames: Vec<Frame>,
 }
 
+/// A bag's metrics, by the kind of its ground truth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Score {
+    Dense(Metrics),
+    Waypoints(WaypointMetrics),
+}
+
+impl Score {
+    pub fn dense(&self) -> Option<Metrics> {
+        match self {
+            Score::Dense(m) => Some(*m),
+            Score::Waypoints(_) => None,
+        }
+    }
+
+    pub fn waypoints(&self) -> Option<WaypointMetrics> {
+        match self {
+            Score::Waypoints(m) => Some(*m),
+            Score::Dense(_) => None,
+        }
+    }
+
+    /// The trajectory error, m: the ATE, or the waypoint ATE.
+    pub fn ate(&self) -> f64 {
+        match self {
+            Score::Dense(m) => m.ate,
+            Score::Waypoints(m) => m.ate,
+        }
+    }
+}
+
+/// A scored run: its metrics and, when kept, its aligned frames (each fix, for waypoints).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scored {
+    pub score: Score,
+    pub frames: Vec<Frame>,
+}
+
 #[derive(Debug, Clone, thiserror::Error, PartialEq)]
 pub enum EvalError {
     #[error("no output overlaps the ground truth")]
@@ -181,6 +295,8 @@ pub enum EvalError {
     TooShort,
     #[error("no output with ground truth after the first {0} s (--settle)")]
     Settling(f64),
+    #[error("{0} waypoint fix(es) within the outputs' span; scoring needs two")]
+    FewFixes(usize),
 }
 
 /// RoNIN's RTE over `delta` frames (RMS of endpoint drift, Euclidean norm), kept over the last
@@ -271,6 +387,11 @@ pub struct Scorer {
     ate: MeanSquare,
     vel: MeanSquare,
     vel_window: MeanSquare,
+    vel_window_x: MeanSquare,
+    vel_window_y: MeanSquare,
+    /// The reported twist standard deviation, and the velocity components within it.
+    velocity_std: Option<f64>,
+    within_std: usize,
     first: Option<Frame>,
     last: Option<Frame>,
     length: f64,
@@ -281,6 +402,10 @@ pub struct Scorer {
     /// The first estimate's window start, and whether an estimate was left unscored settling.
     start_ns: Option<i64>,
     settling: bool,
+    /// Fixes paired with the estimates, while the ground truth may be waypoints.
+    waypoints: Option<Waypoints>,
+    kind: GroundTruthKind,
+    fit: waypoints::Fit,
 }
 
 impl Scorer {
@@ -312,6 +437,10 @@ impl Scorer {
             ate: MeanSquare::default(),
             vel: MeanSquare::default(),
             vel_window: MeanSquare::default(),
+            vel_window_x: MeanSquare::default(),
+            vel_window_y: MeanSquare::default(),
+            velocity_std: None,
+            within_std: 0,
             first: None,
             last: None,
             length: 0.0,
@@ -320,17 +449,55 @@ impl Scorer {
             settle_ns: config.settle_ns(),
             start_ns: None,
             settling: false,
+            waypoints: (config.ground_truth != GroundTruthKind::Dense).then(Waypoints::default),
+            kind: config.ground_truth,
+            fit: config.fit(),
         }
+    }
+
+    /// Also counts the window velocity components whose error lies within `std`, the twist
+    /// standard deviation the odometry reports for this source.
+    pub fn with_velocity_std(mut self, std: Option<f64>) -> Self {
+        self.velocity_std = std;
+        self
     }
 
     pub fn ground_truth(&mut self, pose: GtPose) {
         self.gt.push(pose);
+        if let Some(w) = &mut self.waypoints {
+            w.ground_truth(&pose);
+            // A mocap track: stop pairing, so memory stays bounded.
+            if self.kind == GroundTruthKind::Auto && w.surely_dense() {
+                self.waypoints = None;
+            }
+        }
         self.score_ready(false);
     }
 
     pub fn estimate(&mut self, e: &Estimate) {
+        if let Some(w) = &mut self.waypoints {
+            w.estimate(e);
+        }
         self.pending.push_back(*e);
         self.score_ready(false);
+    }
+
+    /// Scores by the kind of ground truth: as configured, or as its spacing says.
+    pub fn finish(self) -> Result<Scored, EvalError> {
+        let keep = self.kept.is_some();
+        match self.waypoints {
+            Some(w) if self.kind == GroundTruthKind::Waypoints || w.sparse() => {
+                let (metrics, frames) = waypoints::score(&w.finish(), self.fit)?;
+                Ok(Scored {
+                    score: Score::Waypoints(metrics),
+                    frames: if keep { frames } else { Vec::new() },
+                })
+            }
+            _ => self.finish_dense().map(|e| Scored {
+                score: Score::Dense(e.metrics),
+                frames: e.frames,
+            }),
+        }
     }
 
     /// Scores the estimates whose ground truth is complete (all of them at the end).
@@ -388,12 +555,17 @@ impl Scorer {
             let dt = (e.window_last_ns - e.window_first_ns) as f64 * 1e-9;
             let velocity = (b - a) / dt;
             self.vel.add((r * e.velocity - velocity).norm_squared());
-            self.vel_window
-                .add((e.velocity - to_gt.inverse() * velocity).norm_squared());
+            let error = e.velocity - to_gt.inverse() * velocity;
+            self.vel_window.add(error.norm_squared());
+            self.vel_window_x.add(error.x * error.x);
+            self.vel_window_y.add(error.y * error.y);
+            if let Some(std) = self.velocity_std {
+                self.within_std += error.iter().filter(|c| c.abs() <= std).count();
+            }
         }
     }
 
-    pub fn finish(mut self) -> Result<Evaluation, EvalError> {
+    fn finish_dense(mut self) -> Result<Evaluation, EvalError> {
         self.score_ready(true);
         let (Some(first), Some(last)) = (self.first, self.last) else {
             return Err(if self.settling {
@@ -414,6 +586,15 @@ impl Scorer {
                 rte_short: self.rte_short.value(&first, &last, n),
                 vel_rmse: self.vel.root(),
                 vel_rmse_window: self.vel_window.root(),
+                vel_window_x: self.vel_window_x.root(),
+                vel_window_y: self.vel_window_y.root(),
+                windows: self.vel_window.n,
+                within_std: match self.velocity_std {
+                    Some(_) if self.vel_window.n > 0 => {
+                        self.within_std as f64 / (2 * self.vel_window.n) as f64
+                    }
+                    _ => f64::NAN,
+                },
                 length: self.length,
                 gt_length: self.gt_length,
                 frames: n,
@@ -443,11 +624,41 @@ pub fn evaluate(
         (_, Some(&s)) if s > 0 => s as f64 * 1e-9,
         _ => return Err(EvalError::TooShort),
     };
-    let mut scorer = Scorer::with_ground_truth(config, interval_s, gt.clone(), true);
+    let dense = EvalConfig {
+        ground_truth: GroundTruthKind::Dense,
+        ..config.clone()
+    };
+    let mut scorer = Scorer::with_ground_truth(&dense, interval_s, gt.clone(), true);
     for e in estimates {
         scorer.estimate(e);
     }
-    scorer.finish()
+    scorer.finish_dense()
+}
+
+/// Scores a whole run by the kind of its ground truth, as a replay would.
+pub fn score_run(
+    estimates: &[Estimate],
+    gt: &GroundTruth,
+    config: &EvalConfig,
+) -> Result<Score, EvalError> {
+    let waypoints = match config.ground_truth {
+        GroundTruthKind::Dense => false,
+        GroundTruthKind::Waypoints => true,
+        GroundTruthKind::Auto => gt.sparse(),
+    };
+    if !waypoints {
+        return evaluate(estimates, gt, config).map(|e| Score::Dense(e.metrics));
+    }
+    let mut w = Waypoints::default();
+    let mut poses = gt.poses.iter().peekable();
+    for e in estimates {
+        while let Some(p) = poses.next_if(|p| p.stamp_ns <= e.stamp_ns) {
+            w.ground_truth(p);
+        }
+        w.estimate(e);
+    }
+    poses.for_each(|p| w.ground_truth(p));
+    waypoints::score(&w.finish(), config.fit()).map(|(m, _)| Score::Waypoints(m))
 }
 
 /// TUM trajectory text (`stamp x y z qx qy qz qw`), identity orientation: our metrics are
@@ -554,6 +765,30 @@ mod tests {
     }
 
     #[test]
+    fn the_twist_calibration_counts_components_within_the_reported_std() {
+        // Standing still beside a 1 m/s walk along the mocap x axis, whose game frame is 0.5 rad
+        // behind: the error in the window frame is (cos 0.5, -sin 0.5) = (0.878, -0.479) m/s.
+        let mut scorer =
+            Scorer::with_ground_truth(&EvalConfig::default(), 0.05, straight_gt(120.0, 1.0), false)
+                .with_velocity_std(Some(0.5));
+        for e in &estimates(119.0, 0.0) {
+            scorer.estimate(e);
+        }
+        let m = scorer.finish_dense().unwrap().metrics;
+        assert!((m.vel_window_x - 0.5f64.cos()).abs() < 1e-9, "{m:?}");
+        assert!((m.vel_window_y - 0.5f64.sin()).abs() < 1e-9, "{m:?}");
+        // Only the y component lies within 0.5 m/s.
+        assert_eq!(m.within_std, 0.5);
+        assert!(m.windows > 2000);
+        let unknown = evaluate(
+            &estimates(119.0, 0.0),
+            &straight_gt(120.0, 1.0),
+            &EvalConfig::default(),
+        );
+        assert!(unknown.unwrap().metrics.within_std.is_nan());
+    }
+
+    #[test]
     fn short_sequences_scale_the_whole_length_drift() {
         // 30 frames at 20 Hz against a 60-frame horizon: the 29-frame drift (1.45 m standing
         // still beside a 1 m/s walk) scaled by 60/30.
@@ -561,6 +796,7 @@ mod tests {
             rte_horizon: 3.0,
             rte_short_horizon: 1.0,
             settle: 0.0,
+            ..EvalConfig::default()
         };
         let run = estimates(2.0, 0.0);
         assert_eq!(run.len(), 30);
@@ -599,7 +835,7 @@ mod tests {
         for p in poses {
             scorer.ground_truth(*p);
         }
-        let streamed = scorer.finish().unwrap();
+        let streamed = scorer.finish_dense().unwrap();
         for (a, b) in [
             (streamed.metrics.ate, whole.metrics.ate),
             (streamed.metrics.rte, whole.metrics.rte),
@@ -631,7 +867,7 @@ mod tests {
             scorer.estimate(e);
             assert!(scorer.pending.len() <= 31 * 20, "{}", scorer.pending.len());
         }
-        assert_eq!(scorer.finish().unwrap_err(), EvalError::NoOverlap);
+        assert_eq!(scorer.finish_dense().unwrap_err(), EvalError::NoOverlap);
     }
 
     #[test]
