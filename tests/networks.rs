@@ -249,10 +249,15 @@ fn bf16_products_keep_the_shipped_networks_output() {
             "{}: worst {worst} rms {rms} m/s",
             a.method
         );
-        let metrics =
-            |r: &inertial_odometry::replay::Run| {
-                r.evaluation.clone().unwrap().unwrap().score.dense().unwrap()
-            };
+        let metrics = |r: &inertial_odometry::replay::Run| {
+            r.evaluation
+                .clone()
+                .unwrap()
+                .unwrap()
+                .score
+                .dense()
+                .unwrap()
+        };
         let (ma, mf) = (metrics(a), metrics(f));
         // ATE and RTE integrate the per-window differences above over minutes: 3 % (RoNIN-ResNet's
         // bf16 ATE ends 0.05 m, 2.6 %, from f32's here; the paper network's RTE 0.05 m, 2.7 %).
