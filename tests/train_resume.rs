@@ -151,9 +151,10 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
         ..config.clone()
     };
     // With a zero learning rate the loss is that of the shipped weights (in training mode, on a
-    // bag they were trained on): far below a random network's.
+    // bag they were trained on): far below a random network's (0.099 against 0.195 for the
+    // RoNIN-ResNet fine-tuned on the ILC walks too, which no longer takes texting to mean slow).
     let frozen = train_loss(&tuned, "frozen");
-    assert!(frozen < 0.5 * random, "{frozen} vs random {random}");
+    assert!(frozen < 0.6 * random, "{frozen} vs random {random}");
     // With a learning rate the parameters move: batches after the first see other weights.
     let moving = train_loss(
         &TrainConfig {
