@@ -95,16 +95,23 @@ pub fn methods(rows: &[Row]) -> Vec<&str> {
     out
 }
 
-/// One table per kind of ground truth present, each with its summary.
-pub fn text(rows: &[Row], config: &EvalConfig) -> String {
-    let short = short_key(config);
-    let mut out = String::new();
-    for kind in [Kind::Dense, Kind::Waypoints] {
-        let rows: Vec<Row> = rows
+/// The rows of each kind of ground truth, dense first.
+fn by_kind(rows: &[Row]) -> [(Kind, Vec<Row>); 2] {
+    [Kind::Dense, Kind::Waypoints].map(|kind| {
+        let of_kind = rows
             .iter()
             .filter(|r| Kind::of(&r.metrics) == kind)
             .cloned()
             .collect();
+        (kind, of_kind)
+    })
+}
+
+/// One table per kind of ground truth present, each with its summary.
+pub fn text(rows: &[Row], config: &EvalConfig) -> String {
+    let short = short_key(config);
+    let mut out = String::new();
+    for (kind, rows) in by_kind(rows) {
         if rows.is_empty() {
             continue;
         }
@@ -338,12 +345,7 @@ pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
         })
         .collect();
     let mut summary = Vec::new();
-    for kind in [Kind::Dense, Kind::Waypoints] {
-        let rows: Vec<Row> = rows
-            .iter()
-            .filter(|r| Kind::of(&r.metrics) == kind)
-            .cloned()
-            .collect();
+    for (kind, rows) in by_kind(rows) {
         for method in methods(&rows) {
             let mut o = Map::new();
             o.insert("method".into(), json!(method));

@@ -209,26 +209,21 @@ impl Waypoints {
         let truth = pose.position.xy();
         // Already passed by the estimates: look it up in the recent ones.
         if self.recent.back().is_some_and(|e| e.stamp_ns >= t) {
-            if let Some(i) = (1..self.recent.len()).find(|&i| self.recent[i].stamp_ns >= t)
-                && self.recent[i - 1].stamp_ns <= t
-            {
-                let (estimate, distance) = interpolate(&self.recent[i - 1], &self.recent[i], t);
-                self.insert(Fix {
-                    stamp_ns: t,
-                    truth,
-                    estimate,
-                    distance,
-                });
-            } else if let Some(e) = self.recent.front().filter(|e| {
-                self.first_estimate_ns == Some(e.stamp_ns) && e.stamp_ns - t <= EXTRAPOLATE_NS
-            }) {
-                let (estimate, distance) = extrapolate(e, t);
-                self.insert(Fix {
-                    stamp_ns: t,
-                    truth,
-                    estimate,
-                    distance,
-                });
+            let placed = match (1..self.recent.len()).find(|&i| self.recent[i].stamp_ns >= t) {
+                Some(i) if self.recent[i - 1].stamp_ns <= t => {
+                    Some(interpolate(&self.recent[i - 1], &self.recent[i], t))
+                }
+                _ => self
+                    .recent
+                    .front()
+                    .filter(|e| {
+                        self.first_estimate_ns == Some(e.stamp_ns)
+                            && e.stamp_ns - t <= EXTRAPOLATE_NS
+                    })
+                    .map(|e| extrapolate(e, t)),
+            };
+            if let Some(place) = placed {
+                self.insert(t, truth, place);
             }
             return;
         }
@@ -250,13 +245,8 @@ impl Waypoints {
                 }
                 _ => None,
             };
-            if let Some((estimate, distance)) = placed {
-                self.insert(Fix {
-                    stamp_ns: t,
-                    truth,
-                    estimate,
-                    distance,
-                });
+            if let Some(place) = placed {
+                self.insert(t, truth, place);
             }
         }
         self.recent.push_back(*e);
@@ -269,10 +259,20 @@ impl Waypoints {
         }
     }
 
-    fn insert(&mut self, fix: Fix) {
-        let i = self.fixes.partition_point(|f| f.stamp_ns < fix.stamp_ns);
-        if self.fixes.get(i).is_none_or(|f| f.stamp_ns != fix.stamp_ns) {
-            self.fixes.insert(i, fix);
+    /// Records the fix at `t` with the estimate's position and path length there; the first of
+    /// a stamp wins.
+    fn insert(&mut self, t: i64, truth: Vector2<f64>, (estimate, distance): (Vector2<f64>, f64)) {
+        let i = self.fixes.partition_point(|f| f.stamp_ns < t);
+        if self.fixes.get(i).is_none_or(|f| f.stamp_ns != t) {
+            self.fixes.insert(
+                i,
+                Fix {
+                    stamp_ns: t,
+                    truth,
+                    estimate,
+                    distance,
+                },
+            );
         }
     }
 
@@ -281,13 +281,7 @@ impl Waypoints {
         if let Some(last) = self.recent.back().copied() {
             for (t, truth) in std::mem::take(&mut self.waiting) {
                 if t - last.stamp_ns <= EXTRAPOLATE_NS {
-                    let (estimate, distance) = extrapolate(&last, t);
-                    self.insert(Fix {
-                        stamp_ns: t,
-                        truth,
-                        estimate,
-                        distance,
-                    });
+                    self.insert(t, truth, extrapolate(&last, t));
                 }
             }
         }
