@@ -43,7 +43,7 @@ fn imu_messages(seconds: f64) -> Vec<(i64, msgs::Imu)> {
 
 fn measure(method: &str, messages: &[(i64, msgs::Imu)], env: Environment) -> NodeStats {
     let params = Params {
-        method: method.into(),
+        method: method.parse().expect("a method name"),
         ..Params::default()
     };
     let (stop, stopped) = smol::channel::bounded(1);
@@ -60,7 +60,11 @@ fn measure(method: &str, messages: &[(i64, msgs::Imu)], env: Environment) -> Nod
     // A deep writer history: with keep-last 1, RustDDS overwrites samples not yet sent.
     let qos = QosProfile::subscription_default().history(History::KeepLast { depth: 200 });
     let topic = player
-        .create_topic(&Name::new("/", "imu").unwrap(), msgs::Imu::dds_type(), &qos)
+        .create_topic(
+            &Name::new("/", "imu").unwrap(),
+            inertial_odometry::node::dds_type::<msgs::Imu>(),
+            &qos,
+        )
         .expect("topic");
     let publisher = player
         .create_publisher::<msgs::Imu>(&topic, Some(qos))

@@ -5,7 +5,7 @@
 //! without ground truth, to show what grows with the bag and what does not.
 //!
 //! `cargo bench --bench replay [-- --quick] [-- METHOD ...]` (`--quick` skips the 1-hour bag).
-//! Use the release profile for the figures the README reports.
+//! Use the release profile for the figures docs/performance.md reports.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

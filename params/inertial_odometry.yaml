@@ -29,9 +29,10 @@ inertial_odometry:
       position_variance_per_metre: 0.05  # m^2 per m travelled (pose covariance)
       orientation_variance: [0.01, 0.01, 0.1]  # rad^2 roll, pitch, yaw
     weights:
-      # Relative paths: from the working directory if the file is there, else the project's own.
-      ronin_resnet: params/ronin-resnet.bpk
-      res2net_cbam: params/res2net-cbam.bpk
+      # Relative paths: under the working directory, $INERTIAL_ODOMETRY_HOME, PREFIX/share/inertial_odometry
+      # beside an installed PREFIX/bin, or the source tree built from; the first that has the file.
+      ronin_resnet: models/ronin-resnet.bpk
+      res2net_cbam: models/res2net-cbam.bpk
     node:
       imu_queue_depth: 200  # best-effort /imu subscription: 1 s at 200 Hz before a stall drops samples
       odom_queue_depth: 100 # reliable /odom publisher

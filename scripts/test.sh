@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# The whole test suite: installs the Python peers the tests compare against, then runs every
-# Rust test (unit, integration on ../shared/data, and the Python-peer checks).
+# The full test tier (what CI runs): installs the Python peers the tests compare against, then
+# runs every test of the workspace, the ignored full-tier ones too (../shared/data, the Python
+# peers, loopback DDS, soak and fuzz). Plain `cargo test` is the fast tier: nothing outside the
+# repository.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$(date +%s)
 bash scripts/setup-python.sh
-cargo test --locked "$@"
+cargo test --locked --workspace "$@" -- --include-ignored
 echo "test suite took $(( $(date +%s) - start )) s"

@@ -2,24 +2,26 @@
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
 
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
 
-use crate::bag::{Bag, BagError};
+use crate::bag::{Bag, BagError, Topics, find_bags};
 use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
+use crate::nets::CbamPlacement;
 use crate::nets::sgemm::Precision;
 use crate::nets::source::Inference;
 use crate::nets::weights::Architecture;
-use crate::nets::{CbamPlacement, Res2NetCbamConfig, RoninResNetConfig};
+use crate::nets::weights::WeightsError;
 use crate::node::environment::Environment;
 use crate::node::{self, NodeError};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::plot::{self, PlotError};
-use crate::replay::{OutputOptions, ReplayError, ReplayResult, Scoring, Topics, replay};
+use crate::replay::{OutputOptions, ReplayError, ReplayResult, Scoring, replay};
 use crate::report::{self, Row};
 use crate::ros_args::RosArgs;
 use crate::sim::carry::{CarryMode, UnknownCarryMode};
@@ -148,83 +150,27 @@ impl Engine {
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// ronin-resnet or res2net-cbam.
-    #[arg(long)]
-    pub network: String,
+    #[command(flatten)]
+    pub config: TrainConfig,
+    /// CBAM placement of the paper's network (Table I ablation): p1, p2, p3 or p4.
+    #[arg(long, default_value = "p4", value_parser = cbam_placement)]
+    pub cbam: CbamPlacement,
     /// Run directory: checkpoints, the training log and the best weights (NETWORK.bpk/.json).
     #[arg(long)]
     pub out: PathBuf,
     /// Continue the run in --out from its last checkpoint (same settings; --epochs may grow).
     #[arg(long)]
     pub resume: bool,
-    #[arg(long, default_value = "../shared/data/tyrex/train")]
-    pub train_dir: PathBuf,
-    #[arg(long, default_value = "../shared/data/tyrex/val")]
-    pub val_dir: PathBuf,
-    #[arg(long, default_value_t = 100)]
-    pub epochs: usize,
-    /// Windows drawn at random per epoch (a full pass is ~120 k windows).
-    #[arg(long, default_value_t = 12_800)]
-    pub epoch_windows: usize,
-    #[arg(long, default_value_t = 128)]
-    pub batch_size: usize,
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f64,
-    /// ReduceLROnPlateau patience, epochs.
-    #[arg(long, default_value_t = 10)]
-    pub patience: usize,
-    /// Samples between training windows.
-    #[arg(long, default_value_t = 10)]
-    pub stride: usize,
-    /// Samples between validation windows (20 = 10 Hz).
-    #[arg(long, default_value_t = 20)]
-    pub val_stride: usize,
-    #[arg(long, default_value_t = 42)]
-    pub seed: u64,
-    /// CBAM placement of the paper's network (Table I ablation): p1, p2, p3 or p4.
-    #[arg(long, default_value = "p4")]
-    pub cbam: String,
-    /// Start from these weights (e.g. params/ronin-resnet.bpk) instead of a random
-    /// initialisation: fine-tuning. Its architecture must be this run's.
-    #[arg(long)]
-    pub init: Option<PathBuf>,
-    /// Tilt the inputs of each window by up to this many degrees about a random horizontal
-    /// axis (the orientation's tilt error); 0: the paper's recipe
-    #[arg(long, default_value_t = 0.0)]
-    pub augment_tilt: f64,
-    /// Share of windows whose accelerometer is clipped at +-2 g per body axis, as the Nexus 5
-    /// saturates when running; 0: the paper's recipe
-    #[arg(long, default_value_t = 0.0)]
-    pub augment_clip: f64,
-    /// Add to each window's gyro a spin about the vertical, up to this many rad/s at 0.5-3.5 Hz,
-    /// leaving the accelerometer (a phone turning in a loose pocket); 0: the paper's recipe
-    #[arg(long, default_value_t = 0.0)]
-    pub augment_spin: f64,
-    /// Change each window's pace by up to this share (0.2: from 1/1.2 to 1.2 times as fast),
-    /// resampling it and scaling its rates, accelerations and target to match: walkers of other
-    /// cadences; 0: the paper's recipe
-    #[arg(long, default_value_t = 0.0)]
-    pub augment_stretch: f64,
-    /// Also save each epoch's weights as OUT/epochs/NETWORK-epNNN.bpk (f16, as shipped), to
-    /// select with `eval --params`
-    #[arg(long)]
-    pub keep_epochs: bool,
-    /// Bags with waypoint ground truth (e.g. ../shared/data/ilc/train) trained on through
-    /// their legs beside the dense bags
-    #[arg(long)]
-    pub waypoint_train_dir: Option<PathBuf>,
-    /// Waypoint bags validated on beside --val-dir (e.g. ../shared/data/ilc/val)
-    #[arg(long)]
-    pub waypoint_val_dir: Option<PathBuf>,
-    /// Weight of the leg loss beside the dense MSE
-    #[arg(long, default_value_t = 1.0)]
-    pub leg_weight: f64,
-    /// Groups of consecutive legs (one bag, one yaw) per batch
-    #[arg(long, default_value_t = 4)]
-    pub leg_groups: usize,
-    /// Consecutive legs per group
-    #[arg(long, default_value_t = 4)]
-    pub legs_per_group: usize,
+}
+
+fn cbam_placement(name: &str) -> Result<CbamPlacement, String> {
+    match name {
+        "p1" => Ok(CbamPlacement::P1),
+        "p2" => Ok(CbamPlacement::P2),
+        "p3" => Ok(CbamPlacement::P3),
+        "p4" => Ok(CbamPlacement::P4),
+        other => Err(format!("{other}: use p1, p2, p3 or p4")),
+    }
 }
 
 #[derive(Debug, Args)]
@@ -297,7 +243,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "zero,pdr")]
     pub method: String,
     /// Write each method's window velocity error, pooled over the dense bags, to this file (the
-    /// form of params/velocity-error.json, which the twist covariance of zero and pdr reads).
+    /// form of models/velocity-error.json, which the twist covariance of zero and pdr reads).
     #[arg(long)]
     pub velocity_error: Option<PathBuf>,
     #[command(flatten)]
@@ -312,6 +258,8 @@ pub enum CliError {
     Params(#[from] ParamsError),
     #[error(transparent)]
     Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
     #[error(transparent)]
     Train(#[from] TrainError),
     #[error(transparent)]
@@ -517,10 +465,11 @@ fn emit(rows: &[Row], config: &EvalConfig, common: &Common) -> Result<(), CliErr
 
 pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     let params = params(&args.common, ros)?;
-    let method: Method = match &args.method {
+    let method = match &args.method {
         Some(m) => m.parse()?,
-        None => params.method().map_err(CliError::Usage)?,
+        None => params.method,
     };
+    let setup = params.setup(&[method])?;
     let scoring = scoring(&args.common)?;
     let bag = Bag::open(&args.bag)?;
     let output = args
@@ -532,8 +481,7 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     let mut result = replay(
         &bag,
         &topics(&args.common),
-        &[method],
-        &params,
+        setup,
         &scoring,
         output.as_ref(),
         &mut |n| {
@@ -585,31 +533,6 @@ fn checked(flag: &AtomicBool) -> ControlFlow<()> {
     }
 }
 
-/// Bags under `dir`: rosbag2 directories (with metadata.yaml) and loose .mcap files.
-pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
-    if !dir.exists() {
-        return Err(BagError::NotFound(dir.to_path_buf()).into());
-    }
-    if dir.is_file() || dir.join("metadata.yaml").is_file() {
-        return Ok(vec![dir.to_path_buf()]);
-    }
-    let mut out = Vec::new();
-    let entries = std::fs::read_dir(dir).map_err(|source| CliError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
-    paths.sort();
-    for p in paths {
-        if p.is_dir() {
-            out.extend(find_bags(&p)?);
-        } else if p.extension().is_some_and(|e| e == "mcap") {
-            out.push(p);
-        }
-    }
-    Ok(out)
-}
-
 pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     let params = params(&args.common, ros)?;
     let methods = parse_methods(&args.method)?;
@@ -626,41 +549,25 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         bar.set_style(style);
     }
     let interrupt = interrupt_flag();
-    // Bags are independent: one worker per core, results kept in bag order.
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<ReplayResult, ReplayError>>>> =
-        Mutex::new((0..bags.len()).map(|_| None).collect());
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
-    std::thread::scope(|s| {
-        for _ in 0..workers.min(bags.len()) {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(path) = bags.get(i) else { break };
-                    if interrupt.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let r = Bag::open(path).map_err(ReplayError::from).and_then(|bag| {
-                        replay(
-                            &bag,
-                            &topics,
-                            &methods,
-                            &params,
-                            &scoring,
-                            None,
-                            &mut |_| checked(&interrupt),
-                        )
-                    });
-                    bar.inc(1);
-                    if let Ok(mut all) = results.lock() {
-                        all[i] = Some(r);
-                    }
-                }
-            });
-        }
-    });
+    // Bags are independent: rayon spreads them over the cores, results kept in bag order.
+    let results: Vec<Option<Result<ReplayResult, CliError>>> = bags
+        .par_iter()
+        .map(|path| {
+            if interrupt.load(Ordering::Relaxed) {
+                return None;
+            }
+            let r = (|| -> Result<ReplayResult, CliError> {
+                let bag = Bag::open(path)?;
+                let setup = params.setup(&methods)?;
+                Ok(replay(&bag, &topics, setup, &scoring, None, &mut |_| {
+                    checked(&interrupt)
+                })?)
+            })();
+            bar.inc(1);
+            Some(r)
+        })
+        .collect();
     bar.finish_and_clear();
-    let results = results.into_inner().unwrap_or_default();
     let mut rows = Vec::new();
     let mut incomplete = 0;
     for r in results.into_iter().flatten() {
@@ -739,7 +646,7 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     let mut params = resolve_params(args.params.as_ref(), ros)?;
     params.inference = args.engine.inference()?;
     if let Some(m) = &args.method {
-        params.method = m.parse::<Method>()?.name().into();
+        params.method = m.parse()?;
     }
     let (stop, stopped) = smol::channel::bounded(1);
     let signals = AtomicUsize::new(0);
@@ -755,77 +662,11 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-fn architecture(args: &TrainArgs) -> Result<Architecture, CliError> {
-    let cbam = match args.cbam.as_str() {
-        "p1" => CbamPlacement::P1,
-        "p2" => CbamPlacement::P2,
-        "p3" => CbamPlacement::P3,
-        "p4" => CbamPlacement::P4,
-        other => {
-            return Err(CliError::Usage(format!(
-                "--cbam {other}: use p1, p2, p3 or p4"
-            )));
-        }
-    };
-    match args.network.as_str() {
-        "ronin-resnet" => Ok(Architecture::RoninResnet(RoninResNetConfig::new())),
-        "res2net-cbam" => Ok(Architecture::Res2netCbam(
-            Res2NetCbamConfig::new().with_cbam(cbam),
-        )),
-        other => Err(CliError::Usage(format!(
-            "--network {other}: use ronin-resnet or res2net-cbam"
-        ))),
-    }
-}
-
 pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
-    if !(0.0..45.0).contains(&args.augment_tilt) {
-        return Err(CliError::Usage(
-            "--augment-tilt: degrees from 0 to 45".into(),
-        ));
+    let mut config = args.config.clone();
+    if let Architecture::Res2netCbam(c) = &config.architecture {
+        config.architecture = Architecture::Res2netCbam(c.clone().with_cbam(args.cbam));
     }
-    if !(0.0..=1.0).contains(&args.augment_clip) {
-        return Err(CliError::Usage(
-            "--augment-clip: a share from 0 to 1".into(),
-        ));
-    }
-    if !(0.0..=30.0).contains(&args.augment_spin) {
-        return Err(CliError::Usage("--augment-spin: rad/s from 0 to 30".into()));
-    }
-    if !(0.0..=1.0).contains(&args.augment_stretch) {
-        return Err(CliError::Usage(
-            "--augment-stretch: a share from 0 to 1".into(),
-        ));
-    }
-    if !(args.leg_weight.is_finite() && args.leg_weight >= 0.0) {
-        return Err(CliError::Usage("--leg-weight must be >= 0".into()));
-    }
-    let config = TrainConfig {
-        architecture: architecture(args)?,
-        train_dir: args.train_dir.clone(),
-        val_dir: args.val_dir.clone(),
-        epochs: args.epochs,
-        epoch_windows: args.epoch_windows,
-        batch_size: args.batch_size,
-        learning_rate: args.lr,
-        lr_factor: 0.1,
-        lr_patience: args.patience,
-        stride: args.stride,
-        val_stride: args.val_stride,
-        seed: args.seed,
-        pipeline: crate::pipeline::PipelineConfig::default(),
-        init: args.init.clone(),
-        augment_tilt: args.augment_tilt.to_radians(),
-        augment_clip: args.augment_clip,
-        augment_spin: args.augment_spin,
-        augment_stretch: args.augment_stretch,
-        keep_epochs: args.keep_epochs,
-        waypoint_train_dir: args.waypoint_train_dir.clone(),
-        waypoint_val_dir: args.waypoint_val_dir.clone(),
-        leg_weight: args.leg_weight,
-        leg_groups: args.leg_groups,
-        legs_per_group: args.legs_per_group,
-    };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     // A second Ctrl-C while the checkpoint is written kills the process as usual.

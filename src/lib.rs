@@ -4,28 +4,22 @@
 //! it from MCAP bags, [`node`] from a live ROS 2 topic, and [`eval`] scores it against ground
 //! truth.
 
-pub mod ahrs;
-pub mod align;
-pub mod bag;
+// Every unsafe block is in the kernel crate (`crates/kernel`).
+#![deny(unsafe_code)]
+
 pub mod cli;
-pub mod dataset;
-pub mod eval;
 pub mod import;
-pub mod imu;
-pub mod integrate;
-pub mod msgs;
-pub mod nets;
 pub mod node;
-pub mod output;
 pub mod params;
-pub mod pdr;
-pub mod pipeline;
 pub mod plot;
-pub mod replay;
-pub mod report;
-pub mod resample;
-pub mod rng;
 pub mod ros_args;
-pub mod sim;
-pub mod train;
-pub mod velocity;
+pub mod sources;
+
+// The library's modules keep their paths (`inertial_odometry::replay`, `::nets`, ...) whichever
+// crate of the workspace holds them.
+pub use inertial_odometry_core::{
+    ahrs, align, bag, eval, imu, integrate, msgs, output, pdr, pipeline, replay, report, resample,
+    rng, sim, velocity,
+};
+pub use inertial_odometry_nets as nets;
+pub use inertial_odometry_nets::{dataset, train};

@@ -8,11 +8,13 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::nets::source::Inference;
-use crate::node::NodeConfig;
+use crate::nets::weights::WeightsError;
 use crate::output::OutputConfig;
 use crate::pdr::PdrConfig;
 use crate::pipeline::PipelineConfig;
-use crate::velocity::Method;
+use crate::replay::Setup;
+use crate::sources::{self, WeightsPaths};
+use crate::velocity::{Method, VelocitySource};
 
 pub const DEFAULT_NODE_NAME: &str = "inertial_odometry";
 
@@ -20,7 +22,7 @@ pub const DEFAULT_NODE_NAME: &str = "inertial_odometry";
 #[serde(default, deny_unknown_fields)]
 pub struct Params {
     /// Velocity source: `zero`, `pdr`, `ronin-resnet` or `res2net-cbam`.
-    pub method: String,
+    pub method: Method,
     pub pipeline: PipelineConfig,
     pub pdr: PdrConfig,
     pub output: OutputConfig,
@@ -32,37 +34,29 @@ pub struct Params {
     pub inference: Inference,
 }
 
-/// Where the networks' weights are. Relative paths are taken from the working directory if the
-/// file is there, else from the project's own directory (where the shipped weights live).
+/// The live node's own parameters (section `node:`): its queues (replay ignores them).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct WeightsPaths {
-    pub ronin_resnet: PathBuf,
-    pub res2net_cbam: PathBuf,
+pub struct NodeConfig {
+    /// Depth of the best-effort `imu` subscription (sensor-data QoS), messages.
+    pub imu_queue_depth: usize,
+    /// Depth of the reliable `odom` publisher, messages.
+    pub odom_queue_depth: usize,
 }
 
-impl Default for WeightsPaths {
+impl Default for NodeConfig {
     fn default() -> Self {
-        WeightsPaths {
-            ronin_resnet: "params/ronin-resnet.bpk".into(),
-            res2net_cbam: "params/res2net-cbam.bpk".into(),
+        NodeConfig {
+            imu_queue_depth: 200,
+            odom_queue_depth: 100,
         }
-    }
-}
-
-impl WeightsPaths {
-    pub fn path(&self, p: &Path) -> PathBuf {
-        if p.is_absolute() || p.exists() {
-            return p.to_path_buf();
-        }
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
     }
 }
 
 impl Default for Params {
     fn default() -> Self {
         Params {
-            method: Method::RoninResnet.name().into(),
+            method: Method::RoninResnet,
             pipeline: PipelineConfig::default(),
             pdr: PdrConfig::default(),
             output: OutputConfig::default(),
@@ -83,7 +77,7 @@ pub enum ParamsError {
     #[error("{path}: {source}")]
     Yaml {
         path: PathBuf,
-        source: serde_yaml::Error,
+        source: yaml_serde::Error,
     },
     #[error("{path}: no `{node}:` or `/**:` section with `ros__parameters`")]
     NoSection { path: PathBuf, node: String },
@@ -102,19 +96,19 @@ impl Params {
     /// into sections: `pipeline.stride`), as a ROS 2 node takes them. Defaults fill the rest.
     pub fn resolve(
         files: &[PathBuf],
-        overrides: &[(String, serde_yaml::Value)],
+        overrides: &[(String, yaml_serde::Value)],
         node: &str,
     ) -> Result<Params, ParamsError> {
-        let mut merged = serde_yaml::Value::Mapping(Default::default());
+        let mut merged = yaml_serde::Value::Mapping(Default::default());
         for path in files {
             merge(&mut merged, section(path, node)?);
         }
         for (name, value) in overrides {
             let mut over = value.clone();
             for key in name.rsplit('.') {
-                let mut m = serde_yaml::Mapping::new();
+                let mut m = yaml_serde::Mapping::new();
                 m.insert(key.into(), over);
-                over = serde_yaml::Value::Mapping(m);
+                over = yaml_serde::Value::Mapping(m);
             }
             merge(&mut merged, over);
         }
@@ -123,7 +117,7 @@ impl Params {
             .cloned()
             .unwrap_or_else(|| PathBuf::from("--ros-args"));
         let params: Params =
-            serde_yaml::from_value(merged).map_err(|source| ParamsError::Yaml {
+            yaml_serde::from_value(merged).map_err(|source| ParamsError::Yaml {
                 path: origin.clone(),
                 source,
             })?;
@@ -134,8 +128,27 @@ impl Params {
         Ok(params)
     }
 
-    pub fn method(&self) -> Result<Method, String> {
-        self.method.parse().map_err(|e| format!("method: {e}"))
+    /// A replay of `methods`, each set up as these parameters say.
+    pub fn setup(&self, methods: &[Method]) -> Result<Setup, WeightsError> {
+        Ok(Setup {
+            sources: methods
+                .iter()
+                .map(|&m| Ok((m, self.source(m)?)))
+                .collect::<Result<_, WeightsError>>()?,
+            pipeline: self.pipeline.clone(),
+            output: self.output.clone(),
+        })
+    }
+
+    /// The velocity source `method`, built as these parameters say.
+    pub fn source(&self, method: Method) -> Result<Box<dyn VelocitySource>, WeightsError> {
+        sources::build(
+            method,
+            &self.pdr,
+            self.pipeline.rate_hz,
+            &self.weights,
+            self.inference,
+        )
     }
 
     /// Rejects values the pipeline cannot run with.
@@ -166,23 +179,23 @@ impl Params {
                     .into(),
             );
         }
-        self.method().map(|_| ())
+        Ok(())
     }
 }
 
 /// The `ros__parameters` of `node` in one file: `/**` first, then the node's own section.
-fn section(path: &Path, node: &str) -> Result<serde_yaml::Value, ParamsError> {
+fn section(path: &Path, node: &str) -> Result<yaml_serde::Value, ParamsError> {
     let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let doc: serde_yaml::Value =
-        serde_yaml::from_str(&text).map_err(|source| ParamsError::Yaml {
+    let doc: yaml_serde::Value =
+        yaml_serde::from_str(&text).map_err(|source| ParamsError::Yaml {
             path: path.to_path_buf(),
             source,
         })?;
     let slash = format!("/{node}");
-    let mut merged = serde_yaml::Value::Mapping(Default::default());
+    let mut merged = yaml_serde::Value::Mapping(Default::default());
     let mut found = false;
     for key in ["/**", node, slash.as_str()] {
         if let Some(p) = doc.get(key).and_then(|s| s.get("ros__parameters")) {
@@ -200,9 +213,9 @@ fn section(path: &Path, node: &str) -> Result<serde_yaml::Value, ParamsError> {
 }
 
 /// Deep merge of YAML maps: `over` wins key by key.
-fn merge(base: &mut serde_yaml::Value, over: serde_yaml::Value) {
+fn merge(base: &mut yaml_serde::Value, over: yaml_serde::Value) {
     match (base, over) {
-        (serde_yaml::Value::Mapping(b), serde_yaml::Value::Mapping(o)) => {
+        (yaml_serde::Value::Mapping(b), yaml_serde::Value::Mapping(o)) => {
             for (k, v) in o {
                 match b.get_mut(&k) {
                     Some(slot) => merge(slot, v),
@@ -242,7 +255,7 @@ mod tests {
              my_node:\n  ros__parameters:\n    pipeline: {window: 100}\n",
         );
         let p = Params::load(f.path(), "my_node").unwrap();
-        assert_eq!(p.method, "zero");
+        assert_eq!(p.method, Method::Zero);
         assert_eq!(p.pipeline.stride, 20);
         assert_eq!(p.pipeline.window, 100);
         assert_eq!(p.pipeline.rate_hz, 200.0);
@@ -259,10 +272,10 @@ mod tests {
         let e = Params::load(f.path(), DEFAULT_NODE_NAME).unwrap_err();
         assert!(e.to_string().contains("unknown method `magic`"), "{e}");
         let f = write("inertial_odometry:\n  ros__parameters:\n    pipeline: {stride: 5}\n");
-        let over = [("pipeline.window".to_string(), serde_yaml::Value::from(100))];
+        let over = [("pipeline.window".to_string(), yaml_serde::Value::from(100))];
         let p = Params::resolve(&[f.path().to_path_buf()], &over, DEFAULT_NODE_NAME).unwrap();
         assert_eq!((p.pipeline.stride, p.pipeline.window), (5, 100));
-        let over = [("pipeline.strid".to_string(), serde_yaml::Value::from(1))];
+        let over = [("pipeline.strid".to_string(), yaml_serde::Value::from(1))];
         let e = Params::resolve(&[], &over, DEFAULT_NODE_NAME).unwrap_err();
         assert!(e.to_string().contains("unknown field `strid`"), "{e}");
         let f = write("other:\n  ros__parameters: {}\n");

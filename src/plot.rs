@@ -79,7 +79,7 @@ pub fn trajectories(bag: &str, runs: &[Run], path: &Path) -> Result<(), PlotErro
     // Label areas of equal size on the x and y side keep the plotting area square.
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("{bag}: trajectories (RoNIN alignment)"),
+            format!("{bag}: trajectories, aligned as scored"),
             ("sans-serif", 20),
         )
         .margin(15)

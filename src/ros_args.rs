@@ -8,7 +8,7 @@ use std::path::PathBuf;
 pub struct RosArgs {
     pub params_files: Vec<PathBuf>,
     /// `-p name:=value`, in order; the value is YAML (`3`, `0.5`, `true`, `pdr`, `[1, 2]`).
-    pub params: Vec<(String, serde_yaml::Value)>,
+    pub params: Vec<(String, yaml_serde::Value)>,
     /// `-r from:=to` topic remaps (node-specific `node:from:=to` ones included, prefix removed
     /// when it names this node).
     pub remaps: Vec<(String, String)>,
@@ -60,7 +60,7 @@ impl RosArgs {
                     "-p" | "--param" => {
                         let (k, v) = assignment(&value()?)?;
                         // ROS parses parameter values as YAML, as we do.
-                        let v = serde_yaml::from_str(&v).unwrap_or(serde_yaml::Value::String(v));
+                        let v = yaml_serde::from_str(&v).unwrap_or(yaml_serde::Value::String(v));
                         ros.params.push((k, v));
                     }
                     "-r" | "--remap" => {
@@ -121,10 +121,10 @@ mod tests {
         assert_eq!(ros.params_files, vec![PathBuf::from("a.yaml")]);
         assert_eq!(
             ros.params[0],
-            ("pipeline.stride".into(), serde_yaml::Value::from(20))
+            ("pipeline.stride".into(), yaml_serde::Value::from(20))
         );
-        assert_eq!(ros.params[1].1, serde_yaml::Value::from("pdr"));
-        assert_eq!(ros.params[2].1, serde_yaml::Value::from(0.3));
+        assert_eq!(ros.params[1].1, yaml_serde::Value::from("pdr"));
+        assert_eq!(ros.params[2].1, yaml_serde::Value::from(0.3));
         assert_eq!(ros.node_name.as_deref(), Some("pdr_odom"));
         assert_eq!(ros.namespace.as_deref(), Some("/robot"));
         assert_eq!(ros.log_level.as_deref(), Some("debug"));

@@ -16,7 +16,6 @@ use std::time::{Duration, Instant};
 use log::{info, warn};
 use ros2_client::qos::{History, QosProfile, WhenFull};
 use ros2_client::{Context, CreateError, Name, NodeName, NodeOptions, Publisher};
-use serde::{Deserialize, Serialize};
 use smol::channel::Receiver;
 use smol::stream::StreamExt;
 
@@ -30,29 +29,19 @@ use crate::ros_args::RosArgs;
 use environment::{DiscoveryRange, Environment, EnvironmentError};
 use latency::Latency;
 
-/// The node's own parameters (section `node:`): queues and watchdog.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct NodeConfig {
-    /// Depth of the best-effort `imu` subscription (sensor-data QoS), messages.
-    pub imu_queue_depth: usize,
-    /// Depth of the reliable `odom` publisher, messages.
-    pub odom_queue_depth: usize,
+/// The type as DDS names it (`sensor_msgs::msg::dds_::Imu_`): the same structs travel over DDS,
+/// which ros2-client serialises with cdr-encoding too.
+pub fn dds_type<M: RosMessage>() -> ros2_client::MessageTypeName {
+    let (package, name) = M::TYPE_NAME
+        .split_once("/msg/")
+        .expect("TYPE_NAME is pkg/msg/Type");
+    ros2_client::MessageTypeName::new(package, name)
 }
 
 /// Wall-clock time without IMU before warning (and between repeated warnings). A constant, not a
 /// parameter: the node stays at 24 parameter values, as many as a `get_parameters` reply carries
 /// through RustDDS 0.15.1 (a longer reply is fragmented, and its fragments arrive malformed).
 const NO_IMU_WARNING_PERIOD: Duration = Duration::from_secs(5);
-
-impl Default for NodeConfig {
-    fn default() -> Self {
-        NodeConfig {
-            imu_queue_depth: 200,
-            odom_queue_depth: 100,
-        }
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
@@ -66,8 +55,6 @@ pub enum NodeError {
     Name { name: String, reason: String },
     #[error(transparent)]
     Weights(#[from] WeightsError),
-    #[error("{0}")]
-    Method(String),
     #[error(transparent)]
     Output(#[from] NoMeasuredError),
 }
@@ -191,8 +178,7 @@ pub fn run(
     env: Environment,
     stop: Receiver<()>,
 ) -> Result<NodeStats, NodeError> {
-    let method = params.method().map_err(NodeError::Method)?;
-    let source = method.build(params)?;
+    let source = params.source(params.method)?;
     let outputs = Outputs::new(&params.output, source.measured_rmse())?;
     let pipeline = Pipeline::new(&params.pipeline, source);
 
@@ -241,21 +227,24 @@ pub fn run(
             })
     };
     let imu_topic =
-        node.create_topic(&ros_name(&names.imu)?, msgs::Imu::dds_type(), &sensor_qos)?;
+        node.create_topic(&ros_name(&names.imu)?, dds_type::<msgs::Imu>(), &sensor_qos)?;
     let odom_qos = reliable(node_config.odom_queue_depth);
     let odom_topic = node.create_topic(
         &ros_name(&names.odom)?,
-        msgs::Odometry::dds_type(),
+        dds_type::<msgs::Odometry>(),
         &odom_qos,
     )?;
     let path_qos = reliable(2);
     let path_topic =
-        node.create_topic(&ros_name(&names.path)?, msgs::Path::dds_type(), &path_qos)?;
+        node.create_topic(&ros_name(&names.path)?, dds_type::<msgs::Path>(), &path_qos)?;
     let imu = node.create_subscription::<msgs::Imu>(&imu_topic, Some(sensor_qos))?;
     let tf = if params.output.publish_tf {
         let tf_qos = reliable(100);
-        let topic =
-            node.create_topic(&ros_name(&names.tf)?, msgs::TfMessage::dds_type(), &tf_qos)?;
+        let topic = node.create_topic(
+            &ros_name(&names.tf)?,
+            dds_type::<msgs::TfMessage>(),
+            &tf_qos,
+        )?;
         Some(node.create_publisher(&topic, Some(tf_qos))?)
     } else {
         None
@@ -271,7 +260,7 @@ pub fn run(
     let spinner = node.spinner()?;
     let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
     info!(
-        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {method}, twist std {:.3} m/s",
+        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {}, twist std {:.3} m/s",
         node.fully_qualified_name(),
         env.domain_id,
         env.range,
@@ -279,6 +268,7 @@ pub fn run(
         msgs::Imu::TYPE_NAME,
         names.odom,
         names.path,
+        params.method,
         outputs.velocity_std()
     );
 

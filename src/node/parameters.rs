@@ -3,7 +3,7 @@
 //! `list_parameters` / `get_parameters` see what the node runs with.
 
 use ros2_client::ParameterValue;
-use serde_yaml::Value;
+use yaml_serde::Value;
 
 use crate::params::Params;
 
@@ -11,7 +11,7 @@ use crate::params::Params;
 pub fn declared(params: &Params) -> Vec<(String, ParameterValue)> {
     let mut out = Vec::new();
     // Params holds only numbers, strings, booleans, paths and lists of them.
-    let tree = serde_yaml::to_value(params).expect("parameters serialise to YAML");
+    let tree = yaml_serde::to_value(params).expect("parameters serialise to YAML");
     flatten("", &tree, &mut out);
     out.sort_by(|a, b| a.0.cmp(&b.0));
     out
@@ -53,7 +53,7 @@ fn value(v: &Value) -> ParameterValue {
             items
                 .iter()
                 .map(|i| {
-                    serde_yaml::to_string(i)
+                    yaml_serde::to_string(i)
                         .unwrap_or_default()
                         .trim()
                         .to_string()
@@ -88,7 +88,7 @@ mod tests {
         );
         assert_eq!(
             get("weights.ronin_resnet"),
-            ParameterValue::String("params/ronin-resnet.bpk".into())
+            ParameterValue::String("models/ronin-resnet.bpk".into())
         );
         assert!(
             declared

@@ -15,6 +15,12 @@ pub fn tyrex() -> PathBuf {
     p
 }
 
+/// The shipped simulated walk (`bags/demo`): two minutes at 200 Hz with dense ground truth, as
+/// long as a Tyrex bag, for the tests of the fast tier.
+pub fn demo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/demo")
+}
+
 /// One val bag per phone (Nexus 5 ~199 Hz, iPhone 4S ~107 Hz, iPhone 5 ~94 Hz).
 pub fn val_bags() -> Vec<PathBuf> {
     [
@@ -81,11 +87,13 @@ pub fn replay_default(
     bag: &inertial_odometry::bag::Bag,
     method: inertial_odometry::velocity::Method,
 ) -> inertial_odometry::replay::ReplayResult {
+    let setup = inertial_odometry::params::Params::default()
+        .setup(&[method])
+        .expect("build the source");
     inertial_odometry::replay::replay(
         bag,
-        &inertial_odometry::replay::Topics::default(),
-        &[method],
-        &inertial_odometry::params::Params::default(),
+        &inertial_odometry::bag::Topics::default(),
+        setup,
         &keep_estimates(),
         None,
         &mut |_| std::ops::ControlFlow::Continue(()),

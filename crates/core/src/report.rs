@@ -1,0 +1,503 @@
+//! Result tables: per-bag rows and a per-method summary, as text and as JSON.
+
+use serde_json::{Map, Value, json};
+
+use crate::eval::{EvalConfig, Score};
+
+/// One scored bag under one method.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub bag: String,
+    pub method: String,
+    pub metrics: Score,
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
+/// The JSON key of the short-horizon RTE, e.g. `rte_10s`.
+fn short_key(config: &EvalConfig) -> String {
+    format!("rte_{}s", config.rte_short_horizon)
+}
+
+/// The two tables: bags scored against a dense track, and bags scored at waypoint fixes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Dense,
+    Waypoints,
+}
+
+impl Kind {
+    fn of(score: &Score) -> Kind {
+        match score {
+            Score::Dense(_) => Kind::Dense,
+            Score::Waypoints(_) => Kind::Waypoints,
+        }
+    }
+
+    /// Metric columns in table order: (JSON key, header, label in the improvement table). Lower
+    /// is better in every column with a label.
+    fn columns(self, short: &str) -> Vec<(String, String, Option<String>)> {
+        let col = |k: &str, h: &str, l: Option<&str>| (k.into(), h.into(), l.map(Into::into));
+        match self {
+            Kind::Dense => vec![
+                col("ate", "ATE m", Some("ATE")),
+                col("rte", "RTE m", Some("RTE")),
+                (short.into(), format!("{short} m"), Some(short.into())),
+                col("vel_rmse", "vel RMSE m/s", Some("vel RMSE")),
+                col("vel_rmse_window", "window vel m/s", Some("window vel")),
+            ],
+            Kind::Waypoints => vec![
+                col("waypoint_ate", "waypoint ATE m", Some("wp ATE")),
+                col("waypoint_ate_walk", "walk-yaw ATE m", Some("walk ATE")),
+                col("leg_error", "leg error m", Some("leg error")),
+                col("distance_ratio", "distance ratio", None),
+            ],
+        }
+    }
+
+    fn title(self) -> &'static str {
+        match self {
+            Kind::Dense => "dense ground truth",
+            Kind::Waypoints => "waypoint fixes",
+        }
+    }
+}
+
+/// A row's values in its kind's column order.
+fn metric_values(m: &Score) -> Vec<f64> {
+    match m {
+        Score::Dense(m) => vec![m.ate, m.rte, m.rte_short, m.vel_rmse, m.vel_rmse_window],
+        Score::Waypoints(m) => vec![m.ate, m.ate_walk, m.leg_error, m.distance_ratio],
+    }
+}
+
+/// Methods in first-seen order.
+pub fn methods(rows: &[Row]) -> Vec<&str> {
+    let mut out: Vec<&str> = Vec::new();
+    for r in rows {
+        if !out.contains(&r.method.as_str()) {
+            out.push(&r.method);
+        }
+    }
+    out
+}
+
+/// The rows of each kind of ground truth, dense first.
+fn by_kind(rows: &[Row]) -> [(Kind, Vec<Row>); 2] {
+    [Kind::Dense, Kind::Waypoints].map(|kind| {
+        let of_kind = rows
+            .iter()
+            .filter(|r| Kind::of(&r.metrics) == kind)
+            .cloned()
+            .collect();
+        (kind, of_kind)
+    })
+}
+
+/// One table per kind of ground truth present, each with its summary.
+pub fn text(rows: &[Row], config: &EvalConfig) -> String {
+    let short = short_key(config);
+    let mut out = String::new();
+    for (kind, rows) in by_kind(rows) {
+        if rows.is_empty() {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push('\n');
+        }
+        out.push_str(&table(&rows, kind, &short, config));
+    }
+    if out.is_empty() {
+        out = format!("{:<3}  {:<12}\n", "bag", "method");
+    }
+    out
+}
+
+fn table(rows: &[Row], kind: Kind, short: &str, config: &EvalConfig) -> String {
+    let columns = kind.columns(short);
+    let width = rows.iter().map(|r| r.bag.len()).max().unwrap_or(3).max(3);
+    let mut out = format!("{:<width$}  {:<12}", "bag", "method");
+    for (_, h, _) in &columns {
+        out.push_str(&format!("  {h:>14}"));
+    }
+    out.push('\n');
+    for r in rows {
+        out.push_str(&format!("{:<width$}  {:<12}", r.bag, r.method));
+        for v in metric_values(&r.metrics) {
+            out.push_str(&format!("  {v:>14.3}"));
+        }
+        out.push('\n');
+    }
+    let bags = rows
+        .iter()
+        .map(|r| r.bag.as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    let horizon = match kind {
+        Kind::Dense => format!("RTE horizon {} s; ", config.rte_horizon),
+        Kind::Waypoints => format!(
+            "yaw fitted to the first {} legs or {} m; ",
+            config.fit_legs, config.fit_distance
+        ),
+    };
+    out.push_str(&format!(
+        "\nsummary over {bags} bags, {} ({horizon}mean / median)\n{:<12}",
+        kind.title(),
+        "method"
+    ));
+    for (_, h, _) in &columns {
+        out.push_str(&format!("  {h:>17}"));
+    }
+    out.push('\n');
+    for method in methods(rows) {
+        out.push_str(&format!("{method:<12}"));
+        for i in 0..columns.len() {
+            let v = values(rows, method, i);
+            out.push_str(&format!(
+                "  {:>17}",
+                format!("{:.3} / {:.3}", mean(&v), median(&v))
+            ));
+        }
+        out.push('\n');
+    }
+    out.push_str(&improvement(rows, &columns));
+    if kind == Kind::Dense {
+        out.push_str(&calibration(rows));
+    }
+    out
+}
+
+/// A method's window velocity errors pooled over its dense bags' windows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pooled {
+    rmse: f64,
+    std_x: f64,
+    std_y: f64,
+    windows: usize,
+    /// Share of components within the reported twist deviation (NaN if not reported).
+    within_std: f64,
+}
+
+fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
+    let (mut sx, mut sy, mut within, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for m in rows
+        .iter()
+        .filter(|r| r.method == method)
+        .filter_map(|r| r.metrics.dense())
+        .filter(|m| m.windows > 0)
+    {
+        let w = m.windows as f64;
+        sx += m.vel_window_x.powi(2) * w;
+        sy += m.vel_window_y.powi(2) * w;
+        within += m.within_std * w;
+        n += m.windows;
+    }
+    (n > 0).then(|| {
+        let n_f = n as f64;
+        Pooled {
+            rmse: ((sx + sy) / n_f).sqrt(),
+            std_x: (sx / n_f).sqrt(),
+            std_y: (sy / n_f).sqrt(),
+            windows: n,
+            within_std: within / n_f,
+        }
+    })
+}
+
+/// How well each method's reported twist deviation matches its window velocity errors.
+fn calibration(rows: &[Row]) -> String {
+    let mut out = format!(
+        "\ntwist calibration (window velocity error pooled over windows; within std: share of x and y errors under the reported std, ~68 % when calibrated)\n{:<12}  {:>8}  {:>10}  {:>10}  {:>10}  {:>10}\n",
+        "method", "windows", "RMSE m/s", "x m/s", "y m/s", "within std"
+    );
+    for method in methods(rows) {
+        if let Some(p) = pooled(rows, method) {
+            out.push_str(&format!(
+                "{method:<12}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>9.1}%\n",
+                p.windows,
+                p.rmse,
+                p.std_x,
+                p.std_y,
+                p.within_std * 100.0
+            ));
+        }
+    }
+    out
+}
+
+/// Each method's pooled window velocity error, as `models/velocity-error.json` keeps it for the
+/// sources without weights (`eval --velocity-error`).
+pub fn velocity_errors(rows: &[Row], command: &str) -> Value {
+    let mut methods_out = Map::new();
+    for method in methods(rows) {
+        if let Some(p) = pooled(rows, method) {
+            methods_out.insert(
+                method.to_string(),
+                json!({
+                    "rmse": p.rmse,
+                    "std_x": p.std_x,
+                    "std_y": p.std_y,
+                    "windows": p.windows,
+                    "within_std_when_measured": number(p.within_std),
+                }),
+            );
+        }
+    }
+    json!({
+        "what": "window velocity error (window frame) pooled over every window with ground truth, m/s; the twist std per axis is rmse / sqrt(2)",
+        "command": command,
+        "methods": methods_out,
+    })
+}
+
+/// The paper's Table II comparison: how much lower the paper network's mean errors are than
+/// each other method's, in percent (positive = better).
+fn improvement(rows: &[Row], columns: &[(String, String, Option<String>)]) -> String {
+    const PAPER: &str = "res2net-cbam";
+    let all = methods(rows);
+    if !all.contains(&PAPER) || all.len() < 2 {
+        return String::new();
+    }
+    let labelled: Vec<(usize, &str)> = columns
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, _, l))| l.as_deref().map(|l| (i, l)))
+        .collect();
+    let mut out = format!("\n{PAPER} improvement over (mean, %)\n{:<12}", "baseline");
+    for (_, h) in &labelled {
+        out.push_str(&format!("  {h:>10}"));
+    }
+    out.push('\n');
+    for method in all.into_iter().filter(|m| *m != PAPER) {
+        out.push_str(&format!("{method:<12}"));
+        for &(i, _) in &labelled {
+            let base = mean(&values(rows, method, i));
+            let ours = mean(&values(rows, PAPER, i));
+            out.push_str(&format!("  {:>9.1}%", (base - ours) / base * 100.0));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+fn values(rows: &[Row], method: &str, column: usize) -> Vec<f64> {
+    rows.iter()
+        .filter(|r| r.method == method)
+        .map(|r| metric_values(&r.metrics)[column])
+        .collect()
+}
+
+/// NaN (no velocity window had ground truth) becomes JSON null.
+fn number(v: f64) -> Value {
+    serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
+}
+
+/// Every bag with its kind's columns, and a summary per method and kind of ground truth.
+pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
+    let short = short_key(config);
+    let bags: Vec<Value> = rows
+        .iter()
+        .map(|r| {
+            let kind = Kind::of(&r.metrics);
+            let mut o = Map::new();
+            o.insert("bag".into(), json!(r.bag));
+            o.insert("method".into(), json!(r.method));
+            o.insert("ground_truth".into(), json!(kind_key(kind)));
+            for ((key, _, _), v) in kind
+                .columns(&short)
+                .into_iter()
+                .zip(metric_values(&r.metrics))
+            {
+                o.insert(key, number(v));
+            }
+            let (length, gt_length, duration) = match &r.metrics {
+                Score::Dense(m) => {
+                    o.insert("frames".into(), json!(m.frames));
+                    o.insert("vel_window_x".into(), number(m.vel_window_x));
+                    o.insert("vel_window_y".into(), number(m.vel_window_y));
+                    o.insert("windows".into(), json!(m.windows));
+                    o.insert("within_std".into(), number(m.within_std));
+                    (m.length, m.gt_length, m.duration)
+                }
+                Score::Waypoints(m) => {
+                    o.insert("fixes".into(), json!(m.fixes));
+                    o.insert("fitted_fixes".into(), json!(m.fitted));
+                    (m.length, m.gt_length, m.duration)
+                }
+            };
+            o.insert("length_m".into(), number(length));
+            o.insert("gt_length_m".into(), number(gt_length));
+            o.insert("duration_s".into(), number(duration));
+            Value::Object(o)
+        })
+        .collect();
+    let mut summary = Vec::new();
+    for (kind, rows) in by_kind(rows) {
+        for method in methods(&rows) {
+            let mut o = Map::new();
+            o.insert("method".into(), json!(method));
+            o.insert("ground_truth".into(), json!(kind_key(kind)));
+            let n = rows.iter().filter(|r| r.method == method).count();
+            o.insert("bags".into(), json!(n));
+            for (i, (key, _, _)) in kind.columns(&short).iter().enumerate() {
+                let v = values(&rows, method, i);
+                o.insert(format!("{key}_mean"), number(mean(&v)));
+                o.insert(format!("{key}_median"), number(median(&v)));
+            }
+            if let Some(p) = pooled(&rows, method) {
+                o.insert(
+                    "velocity_error".into(),
+                    json!({"rmse": p.rmse, "std_x": p.std_x, "std_y": p.std_y,
+                           "windows": p.windows, "within_std": number(p.within_std)}),
+                );
+            }
+            summary.push(Value::Object(o));
+        }
+    }
+    json!({
+        "units": "metres, metres per second",
+        "rte_horizon_s": config.rte_horizon,
+        "rte_short_horizon_s": config.rte_short_horizon,
+        "waypoint_fit_legs": config.fit_legs,
+        "waypoint_fit_distance_m": config.fit_distance,
+        "bags": bags,
+        "summary": summary,
+    })
+}
+
+fn kind_key(kind: Kind) -> &'static str {
+    match kind {
+        Kind::Dense => "dense",
+        Kind::Waypoints => "waypoints",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::Metrics;
+    use crate::eval::waypoints::WaypointMetrics;
+
+    fn row(bag: &str, method: &str, ate: f64) -> Row {
+        Row {
+            bag: bag.into(),
+            method: method.into(),
+            metrics: Score::Dense(Metrics {
+                ate,
+                rte: 2.0 * ate,
+                rte_short: 0.5,
+                vel_rmse: f64::NAN,
+                vel_rmse_window: 0.25,
+                vel_window_x: 0.2,
+                vel_window_y: 0.15,
+                windows: 4,
+                within_std: 0.5,
+                length: 3.0,
+                gt_length: 4.0,
+                frames: 10,
+                duration: 1.0,
+            }),
+        }
+    }
+
+    fn waypoint_row(bag: &str, method: &str, ate: f64, ratio: f64) -> Row {
+        Row {
+            bag: bag.into(),
+            method: method.into(),
+            metrics: Score::Waypoints(WaypointMetrics {
+                ate,
+                ate_walk: ate / 2.0,
+                leg_error: 1.0,
+                fitted: 2,
+                distance_ratio: ratio,
+                length: 10.0 * ratio,
+                gt_length: 10.0,
+                fixes: 6,
+                duration: 30.0,
+            }),
+        }
+    }
+
+    #[test]
+    fn waypoint_bags_get_their_own_table() {
+        let rows = [
+            row("room", "pdr", 1.0),
+            waypoint_row("mall1", "pdr", 4.0, 1.1),
+            waypoint_row("mall2", "pdr", 6.0, 0.9),
+            waypoint_row("mall1", "res2net-cbam", 2.0, 0.5),
+            waypoint_row("mall2", "res2net-cbam", 2.0, 0.6),
+        ];
+        let t = text(&rows, &EvalConfig::default());
+        assert!(t.contains("summary over 1 bags, dense ground truth"), "{t}");
+        assert!(t.contains("summary over 2 bags, waypoint fixes"), "{t}");
+        assert!(t.contains("waypoint ATE m"), "{t}");
+        // Mean waypoint ATE 5.0 against 2.0: 60 % lower; the distance ratio is not a gain.
+        assert!(
+            t.lines()
+                .any(|l| l.starts_with("pdr") && l.trim_end().ends_with("0.0%")),
+            "{t}"
+        );
+        assert!(t.lines().any(|l| l.contains("60.0%")), "{t}");
+        let j = json(&rows, &EvalConfig::default());
+        assert_eq!(j["bags"][1]["ground_truth"], "waypoints");
+        assert_eq!(j["bags"][1]["waypoint_ate"], 4.0);
+        assert_eq!(j["bags"][1]["fixes"], 6);
+        let s = &j["summary"][1];
+        assert_eq!(s["ground_truth"], "waypoints");
+        assert_eq!(s["distance_ratio_median"], 1.0);
+        assert_eq!(s["waypoint_ate_walk_mean"], 2.5);
+    }
+
+    #[test]
+    fn summary_has_mean_and_median_per_method() {
+        let rows = [
+            row("a", "pdr", 1.0),
+            row("b", "pdr", 2.0),
+            row("c", "pdr", 6.0),
+        ];
+        let j = json(&rows, &EvalConfig::default());
+        let s = &j["summary"][0];
+        assert_eq!(s["method"], "pdr");
+        assert_eq!(s["ate_mean"], 3.0);
+        assert_eq!(s["ate_median"], 2.0);
+        assert_eq!(s["rte_10s_mean"], 0.5);
+        assert!(s["vel_rmse_mean"].is_null());
+        assert_eq!(s["vel_rmse_window_median"], 0.25);
+        assert_eq!(j["bags"][2]["rte"], 12.0);
+        let t = text(&rows, &EvalConfig::default());
+        assert!(t.contains("summary over 3 bags"), "{t}");
+        assert!(t.contains("3.000 / 2.000"), "{t}");
+        assert!(!t.contains("improvement"), "{t}");
+    }
+
+    #[test]
+    fn paper_network_improvement_is_relative_to_each_baseline() {
+        let rows = [
+            row("a", "pdr", 4.0),
+            row("a", "res2net-cbam", 1.0),
+            row("b", "pdr", 6.0),
+            row("b", "res2net-cbam", 2.0),
+        ];
+        let t = text(&rows, &EvalConfig::default());
+        // Mean ATE 5.0 against 1.5: 70 % lower.
+        assert!(t.contains("res2net-cbam improvement over"), "{t}");
+        assert!(
+            t.lines()
+                .any(|l| l.starts_with("pdr") && l.contains("70.0%")),
+            "{t}"
+        );
+    }
+}

@@ -1,0 +1,150 @@
+//! The velocity source: what turns one window of aligned IMU into one horizontal velocity.
+//!
+//! PDR, the stand-still floor and (later) the networks all sit behind [`VelocitySource`], so the
+//! pipeline, the node and the evaluation treat them alike.
+
+use std::fmt;
+use std::str::FromStr;
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+use crate::resample::Window;
+
+/// Per-axis velocity error measured on validation bags (m/s): the odometry twist covariance.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VelocityError {
+    pub rmse: f64,
+    pub std_x: f64,
+    pub std_y: f64,
+    pub windows: usize,
+}
+
+/// The sources without weights have their error measured by `eval --velocity-error`, into this
+/// file (see its `command`); a network's is in its weights' `.json`.
+const MEASURED: &str = include_str!("../../../models/velocity-error.json");
+
+/// The measured error of `method` in [`MEASURED`]. The file is part of the build, so a missing
+/// entry is a build mistake that the tests catch, not a user's.
+pub(crate) fn measured(method: Method) -> Option<f64> {
+    static TABLE: std::sync::LazyLock<serde_json::Value> =
+        std::sync::LazyLock::new(|| serde_json::from_str(MEASURED).unwrap_or_default());
+    serde_json::from_value::<VelocityError>(TABLE["methods"][method.name()].clone())
+        .ok()
+        .map(|e| e.rmse)
+}
+
+pub trait VelocitySource: Send {
+    /// Mean horizontal world-frame velocity (m/s) over the window. Windows arrive in time order.
+    fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64>;
+
+    /// Velocities of consecutive windows, appended to `out` in order. Networks override this to
+    /// run one batch; the default takes the windows one by one.
+    fn velocities(&mut self, windows: &[Window<'_>], out: &mut Vec<Vector2<f64>>) {
+        for w in windows {
+            out.push(self.velocity(w));
+        }
+    }
+
+    /// The stream restarted after a hole: forget anything carried between windows.
+    fn reset(&mut self) {}
+
+    /// RMSE of this source's window velocities against ground truth on validation bags, m/s:
+    /// what the odometry's twist covariance is made from. `None` when never measured.
+    fn measured_rmse(&self) -> Option<f64> {
+        None
+    }
+}
+
+/// Standing still: the floor every method must beat (the mocap room caps ATE/RTE, not this).
+#[derive(Debug, Default, Clone)]
+pub struct Zero;
+
+impl VelocitySource for Zero {
+    fn velocity(&mut self, _window: &Window<'_>) -> Vector2<f64> {
+        Vector2::zeros()
+    }
+
+    fn measured_rmse(&self) -> Option<f64> {
+        measured(Method::Zero)
+    }
+}
+
+/// The methods a user can name on the command line or in the parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum Method {
+    Zero,
+    Pdr,
+    /// RoNIN's ResNet18-1D, the paper's strongest baseline.
+    RoninResnet,
+    /// The paper's network: Res2Net bottlenecks and CBAM on a 1-D ResNet50.
+    Res2netCbam,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [
+        Method::Zero,
+        Method::Pdr,
+        Method::RoninResnet,
+        Method::Res2netCbam,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Zero => "zero",
+            Method::Pdr => "pdr",
+            Method::RoninResnet => "ronin-resnet",
+            Method::Res2netCbam => "res2net-cbam",
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("unknown method `{0}` (known: zero, pdr, ronin-resnet, res2net-cbam)")]
+pub struct UnknownMethod(pub String);
+
+impl TryFrom<String> for Method {
+    type Error = UnknownMethod;
+
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
+impl From<Method> for &'static str {
+    fn from(m: Method) -> Self {
+        m.name()
+    }
+}
+
+impl FromStr for Method {
+    type Err = UnknownMethod;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s.trim())
+            .ok_or_else(|| UnknownMethod(s.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn method_names_round_trip() {
+        for m in Method::ALL {
+            assert_eq!(m.name().parse::<Method>().unwrap(), m);
+        }
+        let err = "lstm".parse::<Method>().unwrap_err();
+        assert!(err.to_string().contains("known: zero, pdr, ronin-resnet"));
+    }
+}

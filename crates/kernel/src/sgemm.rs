@@ -1,0 +1,782 @@
+//! The engine's matrix product, `C += A B` in f32: an AVX-512 kernel where the CPU has one, the
+//! `gemm` crate elsewhere.
+//!
+//! Measured here (AMD EPYC, AVX-512), the `gemm` crate reaches about 41 GFLOP/s on one core
+//! whatever the shape, under half of what PyTorch's oneDNN gets from the same core; the network
+//! time is ~85 % matrix products. This kernel is the textbook one (Goto/BLIS): both operands
+//! packed into panels per 256-deep slice of the inner dimension, a 6 x 64 tile of C held in 24
+//! registers while the slice streams through, column panels shared out over the helper threads
+//! of [`team`](crate::team). A product whose output is narrow (a batch-1 window deep in the
+//! network has 7 columns) is computed transposed, so the 64-wide vector side runs along the long
+//! dimension. Such a product does a few multiply-adds per weight it reads, so memory bounds it:
+//! its weight panels are kept in f16 (converted to f32 in registers; the weights files store f16
+//! anyway) to halve the traffic.
+//!
+//! Where the CPU has AVX512_BF16, [`Precision::Auto`] multiplies in bfloat16 with f32 sums
+//! (`vdpbf16ps`: two multiply-adds per lane per instruction, on the same pipes and at the same
+//! rate as the f32 FMA, measured here 116 against 54 GFLOP/s on one core): weights and
+//! activations are rounded to bf16 (8 significant bits) as they are packed, the sums stay f32.
+
+/// Rows of C per tile (broadcast operands).
+const MR: usize = 6;
+/// Columns of C per tile: four 16-lane registers.
+const NR: usize = 64;
+/// Depth of one packed slice: a 256 x 64 panel of B (64 KiB) stays in L2 while every tile row
+/// of A passes over it.
+const KC: usize = 256;
+
+/// A constant left operand (a layer's weights) packed once in both of the kernel's layouts:
+/// re-packing the weights every call cost more than a narrow product (a batch-1 window deep in
+/// the network, which runs transposed) and a few per cent of a wide one.
+#[derive(Debug, Clone)]
+pub struct Packed {
+    rows: usize,
+    depth: usize,
+    layout: Layout,
+}
+
+/// What the products of packed weights multiply in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// bf16 products where the CPU has AVX512_BF16, else f32.
+    #[default]
+    Auto,
+    /// f32 products (weights of narrow products in f16).
+    F32,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Precision::Auto),
+            "f32" => Ok(Precision::F32),
+            _ => Err(format!("unknown precision {s:?} (auto or f32)")),
+        }
+    }
+}
+
+impl Precision {
+    /// Whether products run in bf16 here.
+    fn bf16(self) -> bool {
+        self == Precision::Auto && avx512_bf16()
+    }
+}
+
+#[derive(Debug, Clone)]
+enum Layout {
+    /// bf16 pairs along the depth (`low | high << 16` = steps `2q`, `2q + 1`), in the same two
+    /// arrangements as `Kernel`.
+    Bf16 { panels: Vec<u32>, tiles: Vec<u32> },
+    Kernel {
+        /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`,
+        /// f16.
+        panels: Vec<u16>,
+        /// For the product as it stands: tile `t`, step `kk`, row `r` is `a[t * MR + r][kk]`.
+        tiles: Vec<f32>,
+    },
+    /// As given, for the `gemm` crate on CPUs without AVX-512.
+    RowMajor(Vec<f32>),
+}
+
+impl Packed {
+    /// `a` is `rows x depth`, row-major.
+    pub fn new(a: &[f32], rows: usize, depth: usize, precision: Precision) -> Packed {
+        assert_eq!(a.len(), rows * depth);
+        if !avx512() {
+            return Packed {
+                rows,
+                depth,
+                layout: Layout::RowMajor(a.to_vec()),
+            };
+        }
+        if precision.bf16() {
+            let pairs = depth.div_ceil(2);
+            let mut panels = vec![0; rows.div_ceil(NR) * pairs * NR];
+            let mut tiles = vec![0; rows.div_ceil(MR) * pairs * MR];
+            for (i, row) in a.chunks(depth).enumerate() {
+                for (q, pair) in row.chunks(2).enumerate() {
+                    let v = bf16_pair(pair[0], pair.get(1).copied().unwrap_or(0.0));
+                    panels[(i / NR * pairs + q) * NR + i % NR] = v;
+                    tiles[(i / MR * pairs + q) * MR + i % MR] = v;
+                }
+            }
+            return Packed {
+                rows,
+                depth,
+                layout: Layout::Bf16 { panels, tiles },
+            };
+        }
+        let mut panels = vec![0; rows.div_ceil(NR) * depth * NR];
+        let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
+        for (i, row) in a.chunks_exact(depth).enumerate() {
+            for (kk, v) in row.iter().enumerate() {
+                panels[(i / NR * depth + kk) * NR + i % NR] = half::f16::from_f32(*v).to_bits();
+                tiles[(i / MR * depth + kk) * MR + i % MR] = *v;
+            }
+        }
+        Packed {
+            rows,
+            depth,
+            layout: Layout::Kernel { panels, tiles },
+        }
+    }
+}
+
+/// Whether the AVX-512 kernel runs here (else the `gemm` crate).
+fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
+/// Whether the bf16 kernel runs here (it also shuffles 16-bit lanes: AVX512BW).
+fn avx512_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return avx512()
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512bf16");
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
+/// Two values as the kernel's bf16 pair, rounded to nearest even as `vcvtne2ps2bf16` does.
+fn bf16_pair(low: f32, high: f32) -> u32 {
+    let b = |v: f32| u32::from(half::bf16::from_f32(v).to_bits());
+    b(low) | b(high) << 16
+}
+
+/// The left operand of a product.
+#[derive(Clone, Copy)]
+pub enum Left<'a> {
+    /// Row-major `m x k`.
+    Plain(&'a [f32]),
+    Packed(&'a Packed),
+}
+
+/// `dst[m][n] += a[m][k] * b[k][n]`, all row-major and dense. `threads`: share the product out
+/// over the [`Team`](crate::team::Team)'s threads.
+pub fn matmul_acc(
+    dst: &mut [f32],
+    a: Left<'_>,
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    threads: bool,
+) {
+    assert!(dst.len() == m * n && b.len() == k * n);
+    let (plain, kernel) = match a {
+        Left::Plain(a) => (Some(a), Weights::Given),
+        Left::Packed(p) => {
+            assert!(p.rows == m && p.depth == k);
+            match &p.layout {
+                Layout::Kernel { panels, tiles } => (None, Weights::F32 { panels, tiles }),
+                Layout::Bf16 { panels, tiles } => (None, Weights::Bf16 { panels, tiles }),
+                Layout::RowMajor(a) => (Some(a.as_slice()), Weights::Given),
+            }
+        }
+    };
+    assert!(plain.is_none_or(|a| a.len() == m * k));
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        let c = Strided {
+            ptr: dst.as_mut_ptr(),
+            rs: n,
+            cs: 1,
+        };
+        // Packed weights are read from their layouts only: the view is never dereferenced.
+        let a = Strided {
+            ptr: plain.map_or(std::ptr::null_mut(), |a| a.as_ptr().cast_mut()),
+            rs: k,
+            cs: 1,
+        };
+        let b = Strided {
+            ptr: b.as_ptr().cast_mut(),
+            rs: n,
+            cs: 1,
+        };
+        // SAFETY: the CPU has AVX-512F (checked above), and AVX512_BF16 where the weights are
+        // in bf16 (they are packed so only then); the views cover exactly the slices, whose
+        // lengths were checked (A is read through its packed layouts when it has them), and dst
+        // does not alias a or b.
+        unsafe { avx512::product(c, a, b, m, k, n, kernel, threads) };
+        return;
+    }
+    let Some(a) = plain else {
+        unreachable!("weights are packed for AVX-512 only where the CPU has it")
+    };
+    // SAFETY: dense row-major m x n, m x k and k x n buffers (checked above); dst is not aliased.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            true,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            if threads {
+                gemm::Parallelism::Rayon(0)
+            } else {
+                gemm::Parallelism::None
+            },
+        );
+    }
+}
+
+/// The left operand's packed layouts, if it has them.
+#[derive(Clone, Copy)]
+enum Weights<'a> {
+    /// None: A is read through its view.
+    Given,
+    F32 {
+        panels: &'a [u16],
+        tiles: &'a [f32],
+    },
+    Bf16 {
+        panels: &'a [u32],
+        tiles: &'a [u32],
+    },
+}
+
+/// A matrix by its first element and its row and column strides (in elements).
+#[derive(Clone, Copy)]
+struct Strided {
+    ptr: *mut f32,
+    rs: usize,
+    cs: usize,
+}
+
+// SAFETY: the views are only shared between the threads of one product, which read the
+// operands and write disjoint tiles of the output.
+unsafe impl Send for Strided {}
+unsafe impl Sync for Strided {}
+
+impl Strided {
+    fn transposed(self) -> Strided {
+        Strided {
+            rs: self.cs,
+            cs: self.rs,
+            ..self
+        }
+    }
+
+    /// # Safety
+    /// `(i, j)` lies inside the viewed matrix.
+    unsafe fn at(&self, i: usize, j: usize) -> *mut f32 {
+        // SAFETY: the caller keeps (i, j) inside the matrix.
+        unsafe { self.ptr.add(i * self.rs + j * self.cs) }
+    }
+}
+
+/// How much of the padded tiles holds real output, for the product computed as it stands
+/// (`m` rows in MR tiles, `n` columns in NR tiles).
+fn tile_use(m: usize, n: usize) -> f64 {
+    let pad = |x: usize, t: usize| x as f64 / (x.div_ceil(t) * t) as f64;
+    pad(m, MR) * pad(n, NR)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{KC, MR, NR, Strided, Weights, tile_use};
+    use crate::team::Team;
+
+    /// The register tile both kernels share: `$steps` steps, each loading B's four vectors
+    /// (`$lanes(step, v)`) and updating every row's four accumulators with its A operand
+    /// (`$broadcast(step, r)`) through `$madd(acc, a, b)`. 24 named accumulators: as an array,
+    /// LLVM spilled part of it to the stack every step.
+    macro_rules! tile_steps {
+        ($steps:expr, $lanes:expr, $broadcast:expr, $madd:expr) => {{
+            let (lanes, broadcast, madd) = ($lanes, $broadcast, $madd);
+            let z = _mm512_setzero_ps();
+            let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
+            let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
+            let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
+            let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
+            let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
+            let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
+            for s in 0..$steps {
+                let (b0, b1, b2, b3) = (lanes(s, 0), lanes(s, 1), lanes(s, 2), lanes(s, 3));
+                // One row of the tile: A's operand for row r against B's four vectors.
+                let row = |r: usize, c: (__m512, __m512, __m512, __m512)| {
+                    let a = broadcast(s, r);
+                    (
+                        madd(c.0, a, b0),
+                        madd(c.1, a, b1),
+                        madd(c.2, a, b2),
+                        madd(c.3, a, b3),
+                    )
+                };
+                (c00, c01, c02, c03) = row(0, (c00, c01, c02, c03));
+                (c10, c11, c12, c13) = row(1, (c10, c11, c12, c13));
+                (c20, c21, c22, c23) = row(2, (c20, c21, c22, c23));
+                (c30, c31, c32, c33) = row(3, (c30, c31, c32, c33));
+                (c40, c41, c42, c43) = row(4, (c40, c41, c42, c43));
+                (c50, c51, c52, c53) = row(5, (c50, c51, c52, c53));
+            }
+            [
+                [c00, c01, c02, c03],
+                [c10, c11, c12, c13],
+                [c20, c21, c22, c23],
+                [c30, c31, c32, c33],
+                [c40, c41, c42, c43],
+                [c50, c51, c52, c53],
+            ]
+        }};
+    }
+
+    /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides; `weights` is A's packed
+    /// layouts, when it has them.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F, and AVX512_BF16 and AVX512BW for bf16 weights; the views cover
+    /// valid matrices of those shapes (A's only where `weights` is `Given`); C aliases neither.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn product(
+        c: Strided,
+        a: Strided,
+        b: Strided,
+        m: usize,
+        k: usize,
+        n: usize,
+        weights: Weights<'_>,
+        threads: bool,
+    ) {
+        if m == 0 || n == 0 || k == 0 {
+            return;
+        }
+        // C^T = B^T A^T when that fills the 64-wide tiles better; A^T is then the right
+        // operand, already in panels where it is packed.
+        let transposed = tile_use(n, m) > tile_use(m, n);
+        let (c, a, b, m, n) = if transposed {
+            (c.transposed(), b.transposed(), a.transposed(), n, m)
+        } else {
+            (c, a, b, m, n)
+        };
+        let panels = n.div_ceil(NR);
+        // Few flops: threads cost more than they save (2^18 multiply-adds: ~7 µs on one core;
+        // measured best of 2^15..2^23 for batch 1 on two threads), so smaller products do not
+        // even fetch the team (which would start its helper threads).
+        let team = (threads && m * n * k >= 1 << 18).then(Team::global);
+        let threads = team.map_or(1, |team| team.threads().min(panels));
+        let per = panels.div_ceil(threads);
+        let work = |t: usize| {
+            let range = t * per..((t + 1) * per).min(panels);
+            // SAFETY: as for `product`; each thread writes only the columns of its own panels.
+            unsafe {
+                match (weights, transposed) {
+                    (Weights::Given, _) => columns(c, a, None, b, None, m, k, n, range),
+                    (Weights::F32 { tiles, .. }, false) => {
+                        columns(c, a, Some(tiles), b, None, m, k, n, range)
+                    }
+                    (Weights::F32 { panels, .. }, true) => {
+                        columns(c, a, None, b, Some(panels), m, k, n, range)
+                    }
+                    (Weights::Bf16 { tiles, .. }, false) => {
+                        columns_bf16(c, a, Ok(tiles), b, m, k, n, range)
+                    }
+                    (Weights::Bf16 { panels, .. }, true) => {
+                        columns_bf16(c, a, Err(panels), b, m, k, n, range)
+                    }
+                }
+            }
+        };
+        match team {
+            Some(team) => team.run(threads, &work),
+            None => work(0),
+        }
+    }
+
+    /// The product restricted to the column panels `panels` of C.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn columns(
+        c: Strided,
+        a: Strided,
+        tiles_a: Option<&[f32]>,
+        b: Strided,
+        panels_b: Option<&[u16]>,
+        m: usize,
+        k: usize,
+        n: usize,
+        panels: std::ops::Range<usize>,
+    ) {
+        let row_tiles = m.div_ceil(MR);
+        let mut packed_a = vec![0.0f32; row_tiles * MR * KC];
+        let mut packed_b = vec![0.0f32; KC * NR];
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            // Tile t of this slice: at t * tile_stride + slice_offset.
+            let (a_tiles, tile_stride, slice_offset) = match tiles_a {
+                Some(all) => (all, k * MR, k0 * MR),
+                None => {
+                    // SAFETY: rows < m and columns k0..k0 + kc < k lie inside A.
+                    unsafe { pack_a(&mut packed_a, a, m, k0, kc) };
+                    (packed_a.as_slice(), KC * MR, 0)
+                }
+            };
+            for p in panels.clone() {
+                let j0 = p * NR;
+                let nr = NR.min(n - j0);
+                // Panel p starts at step 0; this slice at step k0.
+                let given = panels_b.map(|all| &all[(p * k + k0) * NR..(p * k + k0 + kc) * NR]);
+                if given.is_none() {
+                    // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
+                    unsafe { pack_b(&mut packed_b, b, k0, kc, j0, nr) };
+                }
+                for t in 0..row_tiles {
+                    let i0 = t * MR;
+                    let (a, mr) = (
+                        a_tiles[t * tile_stride + slice_offset..].as_ptr(),
+                        MR.min(m - i0),
+                    );
+                    // SAFETY: the tile's mr x nr corner lies inside C; the panels hold kc
+                    // slices of MR and NR values.
+                    unsafe {
+                        let c_tile = c.at(i0, j0);
+                        match given {
+                            Some(half) => {
+                                tile::<true>(kc, a, half.as_ptr().cast(), c_tile, c, mr, nr)
+                            }
+                            None => {
+                                tile::<false>(kc, a, packed_b.as_ptr().cast(), c_tile, c, mr, nr)
+                            }
+                        }
+                    };
+                }
+            }
+        }
+    }
+
+    /// [`columns`] in bf16: the packed weights are A's tiles (`Ok`) or B's panels (`Err`); the
+    /// other operand is packed here, slice by slice.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn columns_bf16(
+        c: Strided,
+        a: Strided,
+        weights: Result<&[u32], &[u32]>,
+        b: Strided,
+        m: usize,
+        k: usize,
+        n: usize,
+        panels: std::ops::Range<usize>,
+    ) {
+        let (row_tiles, pairs) = (m.div_ceil(MR), k.div_ceil(2));
+        let mut packed = match weights {
+            Ok(_) => vec![0u32; KC / 2 * NR],
+            Err(_) => vec![0u32; row_tiles * MR * KC / 2],
+        };
+        let mut row = vec![0u32; if weights.is_err() { row_tiles * MR } else { 0 }];
+        for k0 in (0..k).step_by(KC) {
+            let (kc, q0) = (KC.min(k - k0), k0 / 2);
+            let kp = kc.div_ceil(2);
+            if weights.is_err() {
+                // SAFETY: rows < m and columns k0..k0 + kc < k lie inside A.
+                unsafe { pack_a_bf16(&mut packed, &mut row, a, m, k0, kc) };
+            }
+            for p in panels.clone() {
+                let (j0, nr) = (p * NR, NR.min(n - p * NR));
+                if weights.is_ok() {
+                    // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
+                    unsafe { pack_b_bf16(&mut packed, b, k0, kc, j0, nr) };
+                }
+                for t in 0..row_tiles {
+                    // Tile t (panel p) of the whole depth starts at pair 0; this slice at q0.
+                    let (a_pairs, b_pairs) = match weights {
+                        Ok(tiles) => (&tiles[(t * pairs + q0) * MR..], &packed[..]),
+                        Err(all) => (&packed[t * MR * KC / 2..], &all[(p * pairs + q0) * NR..]),
+                    };
+                    assert!(a_pairs.len() >= kp * MR && b_pairs.len() >= kp * NR);
+                    let (i0, mr) = (t * MR, MR.min(m - t * MR));
+                    // SAFETY: the tile's mr x nr corner lies inside C; both operands hold kp
+                    // pairs of MR and NR values (asserted).
+                    unsafe {
+                        tile_bf16(
+                            kp,
+                            a_pairs.as_ptr(),
+                            b_pairs.as_ptr(),
+                            c.at(i0, j0),
+                            c,
+                            mr,
+                            nr,
+                        )
+                    };
+                }
+            }
+        }
+    }
+
+    /// [`pack_a`] as bf16 pairs: tile t, pair q, row r at `(t * KC / 2 + q) * MR + r`. A is
+    /// a transposed activation matrix (its columns contiguous); `row` has room for every tile.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    unsafe fn pack_a_bf16(
+        dst: &mut [u32],
+        row: &mut [u32],
+        a: Strided,
+        m: usize,
+        k0: usize,
+        kc: usize,
+    ) {
+        assert!(a.rs == 1 && row.len() == m.div_ceil(MR) * MR);
+        for q in 0..kc.div_ceil(2) {
+            // SAFETY: columns k0 + 2q (and k0 + 2q + 1 inside the slice) hold m contiguous
+            // values inside A.
+            unsafe {
+                let hi = (2 * q + 1 < kc).then(|| a.at(0, k0 + 2 * q + 1).cast_const());
+                interleave(&mut row[..m], a.at(0, k0 + 2 * q), hi);
+            }
+            for (t, values) in row.chunks_exact(MR).enumerate() {
+                let at = t * MR * KC / 2 + q * MR;
+                dst[at..at + MR].copy_from_slice(values);
+            }
+        }
+    }
+
+    /// [`pack_b`] as bf16 pairs: pair q, column j at `q * NR + j`. B's rows are contiguous.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    unsafe fn pack_b_bf16(dst: &mut [u32], b: Strided, k0: usize, kc: usize, j0: usize, nr: usize) {
+        assert_eq!(b.cs, 1);
+        for q in 0..kc.div_ceil(2) {
+            let row = &mut dst[q * NR..(q + 1) * NR];
+            // SAFETY: rows k0 + 2q (and k0 + 2q + 1 inside the slice) hold columns j0..j0 + nr
+            // contiguously inside B.
+            unsafe {
+                let hi = (2 * q + 1 < kc).then(|| b.at(k0 + 2 * q + 1, j0).cast_const());
+                interleave(&mut row[..nr], b.at(k0 + 2 * q, j0), hi);
+            }
+            row[nr..].fill(0);
+        }
+    }
+
+    /// `dst[j] = lo[j] | hi[j] << 16` in bf16 (`hi` absent: zero), 16 at a time.
+    ///
+    /// # Safety
+    /// `lo` and `hi` point at `dst.len()` readable values.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    unsafe fn interleave(dst: &mut [u32], lo: *const f32, hi: Option<*const f32>) {
+        // Lane 2j of the result takes the low row's j, lane 2j + 1 the high row's.
+        let order: [i16; 32] = std::array::from_fn(|l| (l / 2 + l % 2 * 16) as i16);
+        // SAFETY: 32 i16 are one 512-bit vector.
+        let order = unsafe { _mm512_loadu_si512(order.as_ptr().cast()) };
+        for v in (0..dst.len()).step_by(16) {
+            let mask = (u32::MAX >> (32 - 16.min(dst.len() - v))) as __mmask16;
+            // SAFETY: the masked lanes lie inside `dst` and the rows (the caller's promise);
+            // a pair of 16 bf16 vectors is 512 bits, as __m512i.
+            unsafe {
+                let l = _mm512_maskz_loadu_ps(mask, lo.add(v));
+                let h = hi.map_or(_mm512_setzero_ps(), |h| {
+                    _mm512_maskz_loadu_ps(mask, h.add(v))
+                });
+                let both: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(h, l));
+                let pairs = _mm512_permutexvar_epi16(order, both);
+                _mm512_mask_storeu_epi32(dst[v..].as_mut_ptr().cast(), mask, pairs);
+            }
+        }
+    }
+
+    /// [`tile`] in bf16: `kp` pairs of MR (a) and NR (b) bf16 pairs.
+    #[target_feature(enable = "avx512f,avx512bf16")]
+    unsafe fn tile_bf16(
+        kp: usize,
+        a: *const u32,
+        b: *const u32,
+        c: *mut f32,
+        view: Strided,
+        mr: usize,
+        nr: usize,
+    ) {
+        // SAFETY: the packed operands hold kp pairs of NR (b) and MR (a) values; a u32 pair of
+        // bf16 and a 512-bit vector of them are the same bits as __m512bh.
+        let acc = tile_steps!(
+            kp,
+            |q: usize, v: usize| -> __m512bh {
+                unsafe { std::mem::transmute(_mm512_loadu_si512(b.add(q * NR + v * 16).cast())) }
+            },
+            |q: usize, r: usize| -> __m512bh {
+                unsafe { std::mem::transmute(_mm512_set1_epi32(*a.add(q * MR + r) as i32)) }
+            },
+            |acc, a, b| _mm512_dpbf16_ps(acc, a, b)
+        );
+        // SAFETY: the tile's mr x nr corner lies inside C.
+        unsafe { store(acc, c, view, mr, nr) };
+    }
+
+    /// A's rows in MR-row tiles, each `kc` steps of MR values (zero past row m).
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pack_a(dst: &mut [f32], a: Strided, m: usize, k0: usize, kc: usize) {
+        for t in 0..m.div_ceil(MR) {
+            let tile = &mut dst[t * MR * KC..t * MR * KC + kc * MR];
+            for r in 0..MR {
+                let i = t * MR + r;
+                for kk in 0..kc {
+                    tile[kk * MR + r] = if i < m {
+                        // SAFETY: i < m and k0 + kk < k (the caller's slice).
+                        unsafe { *a.at(i, k0 + kk) }
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+    }
+
+    /// `kc` rows of B's columns `j0..j0 + nr`, NR values a row (zero past column n).
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pack_b(dst: &mut [f32], b: Strided, k0: usize, kc: usize, j0: usize, nr: usize) {
+        for kk in 0..kc {
+            let row = &mut dst[kk * NR..(kk + 1) * NR];
+            if b.cs == 1 {
+                // SAFETY: columns j0..j0 + nr of row k0 + kk are contiguous and inside B.
+                let src = unsafe { std::slice::from_raw_parts(b.at(k0 + kk, j0), nr) };
+                row[..nr].copy_from_slice(src);
+            } else {
+                for (j, v) in row[..nr].iter_mut().enumerate() {
+                    // SAFETY: inside B, as above.
+                    *v = unsafe { *b.at(k0 + kk, j0 + j) };
+                }
+            }
+            row[nr..].fill(0.0);
+        }
+    }
+
+    /// One MR x NR tile: `C[..mr][..nr] += sum over kc of a-column x b-row`; `b` holds f16
+    /// values when `HALF`, f32 otherwise.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tile<const HALF: bool>(
+        kc: usize,
+        a: *const f32,
+        b: *const u8,
+        c: *mut f32,
+        view: Strided,
+        mr: usize,
+        nr: usize,
+    ) {
+        // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+        let acc = tile_steps!(
+            kc,
+            |kk: usize, v: usize| unsafe {
+                if HALF {
+                    let row = b.cast::<u16>().add(kk * NR + v * 16);
+                    _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
+                } else {
+                    _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + v * 16))
+                }
+            },
+            |kk: usize, r: usize| unsafe { _mm512_set1_ps(*a.add(kk * MR + r)) },
+            |acc, a, b| _mm512_fmadd_ps(a, b, acc)
+        );
+        // SAFETY: the tile's mr x nr corner lies inside C.
+        unsafe { store(acc, c, view, mr, nr) };
+    }
+
+    /// Adds a tile's accumulators onto C's `mr x nr` corner at `c`.
+    ///
+    /// # Safety
+    /// That corner lies inside the matrix `view` is of.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn store(acc: [[__m512; 4]; MR], c: *mut f32, view: Strided, mr: usize, nr: usize) {
+        if view.cs == 1 && nr == NR {
+            for (r, acc_r) in acc.iter().enumerate().take(mr) {
+                for (q, v) in acc_r.iter().enumerate() {
+                    // SAFETY: row r < mr and 64 columns of the tile lie inside C, contiguous.
+                    unsafe {
+                        let p = c.add(r * view.rs + q * 16);
+                        _mm512_storeu_ps(p, _mm512_add_ps(_mm512_loadu_ps(p), *v));
+                    }
+                }
+            }
+        } else {
+            let mut spill = [[0.0f32; NR]; MR];
+            for (r, acc_r) in acc.iter().enumerate() {
+                for (q, v) in acc_r.iter().enumerate() {
+                    // SAFETY: 16 floats fit at q * 16 in a row of NR.
+                    unsafe { _mm512_storeu_ps(spill[r][q * 16..].as_mut_ptr(), *v) };
+                }
+            }
+            for (r, row) in spill.iter().enumerate().take(mr) {
+                for (j, v) in row.iter().enumerate().take(nr) {
+                    // SAFETY: (r, j) inside the tile's valid corner, inside C.
+                    unsafe { *c.add(r * view.rs + j * view.cs) += v };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f64> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                c[i * n + j] = (0..k)
+                    .map(|p| a[i * k + p] as f64 * b[p * n + j] as f64)
+                    .sum();
+            }
+        }
+        c
+    }
+
+    /// Every edge case of the tiling: shapes below, at and above the tile sizes and the slice
+    /// depth, narrow products that run transposed, and accumulation onto what dst held.
+    #[test]
+    fn the_product_matches_a_plain_triple_loop() {
+        let mut salt = 0;
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (6, 256, 64),
+            (7, 257, 65),
+            (26, 78, 50),
+            (2048, 300, 7),
+            (13, 600, 200),
+            (64, 3, 2),
+            (130, 40, 1),
+        ] {
+            // Quarters from -2 to 2, which bf16 (and so f16) holds exactly: the narrow products
+            // read the weights back from f16, the bf16 kernel rounds both operands to bf16. The
+            // prime stride keeps neighbouring rows and columns unlike.
+            let mut v = |len: usize| -> Vec<f32> {
+                salt += 1;
+                (0..len)
+                    .map(|i| ((i * 7919 + salt * 104_729) % 17) as f32 / 4.0 - 2.0)
+                    .collect()
+            };
+            let (a, b, start) = (v(m * k), v(k * n), v(m * n));
+            let want = naive(&a, &b, m, k, n);
+            let packed = [Precision::F32, Precision::Auto].map(|p| Packed::new(&a, m, k, p));
+            let [f32, auto] = &packed;
+            for given in [Left::Plain(&a), Left::Packed(f32), Left::Packed(auto)] {
+                let mut c = start.clone();
+                matmul_acc(&mut c, given, &b, m, k, n, true);
+                for i in 0..m * n {
+                    let w = want[i] + start[i] as f64;
+                    let tol = 1e-4 * (k as f64).sqrt() * (1.0 + w.abs());
+                    assert!(
+                        (c[i] as f64 - w).abs() < tol,
+                        "{m}x{k}x{n} at {i}: {} vs {w}",
+                        c[i]
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,121 @@
+//! The velocity networks (burn modules built from configs), the engine and velocity source that
+//! run them on windows, and their training.
+
+#![deny(unsafe_code)]
+
+pub mod blocks;
+pub mod cbam;
+pub mod dataset;
+pub mod engine;
+pub mod res2net;
+pub mod resnet;
+pub mod source;
+pub mod train;
+pub mod weights;
+
+use burn::prelude::*;
+pub use inertial_odometry_kernel::sgemm;
+
+pub use res2net::{CbamPlacement, Res2NetCbam, Res2NetCbamConfig};
+pub use resnet::{RoninResNet, RoninResNetConfig};
+
+/// The CPU device inference runs on: burn-flex (im2col + gemm), chosen by benchmark over
+/// burn-ndarray (see docs/performance.md). The one place to change the backend.
+pub fn inference_device() -> Device {
+    Device::flex()
+}
+
+/// The device training runs on: the inference backend with autodiff.
+pub fn training_device() -> Device {
+    inference_device().autodiff()
+}
+
+/// Either network, so the pipeline, training and weights handle them alike. (One lives per
+/// source, so the variants' size difference costs nothing worth a box.)
+#[allow(clippy::large_enum_variant)]
+#[derive(Module, Debug)]
+pub enum VelocityNet {
+    RoninResNet(RoninResNet),
+    Res2NetCbam(Res2NetCbam),
+}
+
+impl VelocityNet {
+    /// `[batch, 6, window]` -> `[batch, 2]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
+        match self {
+            VelocityNet::RoninResNet(m) => m.forward(x),
+            VelocityNet::Res2NetCbam(m) => m.forward(x),
+        }
+    }
+
+    /// The inference form: BatchNorm folded into the convolutions (dropout is a no-op off the
+    /// training device).
+    pub fn fold(self) -> Self {
+        match self {
+            VelocityNet::RoninResNet(m) => VelocityNet::RoninResNet(m.fold()),
+            VelocityNet::Res2NetCbam(m) => VelocityNet::Res2NetCbam(m.fold()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::blocks::trainable_params;
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// Counted independently by a PyTorch build of the same layouts (see docs/networks.md).
+    #[test]
+    fn trainable_parameter_counts_match_the_pytorch_reference() {
+        let device = training_device();
+        let ronin = RoninResNetConfig::new().init(&device);
+        assert_eq!(trainable_params(&ronin), 4_634_882);
+        let paper = Res2NetCbamConfig::new().init(&device);
+        assert_eq!(trainable_params(&paper), 20_570_578);
+    }
+
+    #[test]
+    fn outputs_two_velocities_per_window() {
+        let device = inference_device();
+        let x = Tensor::<3>::random([3, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+        let ronin = RoninResNetConfig::new().init(&device);
+        assert_eq!(ronin.forward(x.clone()).dims(), [3, 2]);
+        for placement in [
+            CbamPlacement::P1,
+            CbamPlacement::P2,
+            CbamPlacement::P3,
+            CbamPlacement::P4,
+        ] {
+            let paper = Res2NetCbamConfig::new()
+                .with_cbam(placement)
+                .with_layers([1, 1, 1, 1])
+                .init(&device);
+            assert_eq!(paper.forward(x.clone()).dims(), [3, 2], "{placement:?}");
+        }
+    }
+
+    /// Folding BatchNorm into the convolutions leaves the function unchanged.
+    #[test]
+    fn folded_network_computes_the_same_velocities() {
+        let device = training_device();
+        device.seed(7);
+        let net = VelocityNet::RoninResNet(RoninResNetConfig::new().init(&device));
+        // Training-mode passes move the BatchNorm running statistics off their 0/1 start.
+        for _ in 0..3 {
+            let x = Tensor::<3>::random([8, 6, 200], Distribution::Normal(0.5, 2.0), &device);
+            let _ = net.forward(x);
+        }
+        let net = net.valid();
+        let x = Tensor::<3>::random(
+            [4, 6, 200],
+            Distribution::Normal(0.5, 2.0),
+            &inference_device(),
+        );
+        let before = net.forward(x.clone());
+        let after = net.fold().forward(x);
+        before.into_data().assert_approx_eq::<f32>(
+            &after.into_data(),
+            burn::tensor::Tolerance::rel_abs(1e-4, 1e-5),
+        );
+    }
+}

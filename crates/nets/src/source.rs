@@ -1,0 +1,108 @@
+//! A network as a velocity source: windows in, velocities out, through the inference engine.
+
+use std::path::Path;
+
+use nalgebra::{UnitComplex, Vector2};
+
+use super::engine::{Act, FastNet};
+use super::inference_device;
+use super::sgemm::Precision;
+use super::weights::{self, WeightsError, WeightsInfo};
+use inertial_odometry_core::resample::Window;
+use inertial_odometry_core::velocity::VelocitySource;
+
+/// How the networks run: engine options of the command line, not ROS parameters (a
+/// `get_parameters` reply holds no more values through RustDDS 0.15.1; see docs/node.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Inference {
+    pub precision: Precision,
+    /// Each window is run this many times, turned about the vertical in equal steps, and the
+    /// velocities turned back and averaged (1: once, as trained).
+    ///
+    /// Training's random yaw makes a network nearly, not exactly, equivariant to yaw; what is
+    /// left is partly an output bias fixed in the window's frame, which integrates into a
+    /// straight drift. The average over N turns is exactly equivariant to turns by 360/N
+    /// degrees and cancels a fixed bias for any N >= 2. Measured on val (docs/networks.md): mean ATE
+    /// 2.60 -> 1.79 m (RoNIN-ResNet) and 4.19 -> 1.81 m (paper net) at N = 4; N = 8 gained
+    /// nothing more.
+    pub yaw_ensemble: usize,
+}
+
+impl Default for Inference {
+    fn default() -> Self {
+        Inference {
+            precision: Precision::default(),
+            yaw_ensemble: 4,
+        }
+    }
+}
+
+pub struct NetworkSource {
+    net: FastNet,
+    info: WeightsInfo,
+    /// The ensemble's turns.
+    turns: Vec<UnitComplex<f64>>,
+}
+
+impl NetworkSource {
+    /// Loads `path` (which must hold the `expected` network), folds it and compiles it for the
+    /// engine to run as `inference` says.
+    pub fn load(path: &Path, expected: &str, inference: Inference) -> Result<Self, WeightsError> {
+        let (net, info) = weights::load(path, expected, &inference_device())?;
+        let n = inference.yaw_ensemble.max(1);
+        Ok(NetworkSource {
+            net: FastNet::new(&net.fold(), inference.precision),
+            info,
+            turns: (0..n)
+                .map(|k| UnitComplex::new(std::f64::consts::TAU * k as f64 / n as f64))
+                .collect(),
+        })
+    }
+
+    pub fn info(&self) -> &WeightsInfo {
+        &self.info
+    }
+}
+
+impl VelocitySource for NetworkSource {
+    fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64> {
+        let mut out = Vec::with_capacity(1);
+        self.velocities(std::slice::from_ref(window), &mut out);
+        out[0]
+    }
+
+    fn velocities(&mut self, windows: &[Window<'_>], out: &mut Vec<Vector2<f64>>) {
+        let Some(n) = windows.first().map(|w| w.samples.len()) else {
+            return;
+        };
+        let r = self.turns.len();
+        let mut x = Act::zeros(6, windows.len() * r, n);
+        let mut one = vec![0.0f32; 6 * n];
+        for (w, window) in windows.iter().enumerate() {
+            for (k, turn) in self.turns.iter().enumerate() {
+                for (t, s) in window.samples.iter().enumerate() {
+                    // Gyro and accelerometer turn alike; their vertical components stay.
+                    let (gyro, accel) = (turn * s.gyro.xy(), turn * s.accel.xy());
+                    let c = [gyro.x, gyro.y, s.gyro.z, accel.x, accel.y, s.accel.z];
+                    for (ch, v) in c.iter().enumerate() {
+                        one[ch * n + t] = *v as f32;
+                    }
+                }
+                x.set_window(w * r + k, &one);
+            }
+        }
+        let turned: Vec<Vector2<f64>> = self.net.velocities(&x).collect();
+        for vs in turned.chunks_exact(r) {
+            let sum: Vector2<f64> = vs
+                .iter()
+                .zip(&self.turns)
+                .map(|(v, turn)| turn.inverse() * v)
+                .sum();
+            out.push(sum / r as f64);
+        }
+    }
+
+    fn measured_rmse(&self) -> Option<f64> {
+        self.info.velocity_error.map(|e| e.rmse)
+    }
+}

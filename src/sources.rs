@@ -1,0 +1,114 @@
+//! Every velocity source, built by name from its config: the one place that knows them all, so
+//! the pipeline and its [`VelocitySource`] trait know none of them.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::nets::source::{Inference, NetworkSource};
+use crate::nets::weights::WeightsError;
+use crate::pdr::{Pdr, PdrConfig};
+use crate::velocity::{Method, VelocitySource, Zero};
+
+/// Builds `method`; a network loads its weights from `weights`.
+pub fn build(
+    method: Method,
+    pdr: &PdrConfig,
+    rate_hz: f64,
+    weights: &WeightsPaths,
+    inference: Inference,
+) -> Result<Box<dyn VelocitySource>, WeightsError> {
+    let network = |path: &Path| -> Result<Box<dyn VelocitySource>, WeightsError> {
+        Ok(Box::new(NetworkSource::load(
+            &weights.resolve(path),
+            method.name(),
+            inference,
+        )?))
+    };
+    match method {
+        Method::Zero => Ok(Box::new(Zero)),
+        Method::Pdr => Ok(Box::new(Pdr::new(pdr.clone(), rate_hz))),
+        Method::RoninResnet => network(&weights.ronin_resnet),
+        Method::Res2netCbam => network(&weights.res2net_cbam),
+    }
+}
+
+/// Where the networks' weights are (`weights:` in the parameters).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WeightsPaths {
+    pub ronin_resnet: PathBuf,
+    pub res2net_cbam: PathBuf,
+}
+
+impl Default for WeightsPaths {
+    fn default() -> Self {
+        WeightsPaths {
+            ronin_resnet: "models/ronin-resnet.bpk".into(),
+            res2net_cbam: "models/res2net-cbam.bpk".into(),
+        }
+    }
+}
+
+/// Names the folder that holds `models/` when the binary runs away from both its source tree
+/// and an install prefix.
+pub const HOME_VARIABLE: &str = "INERTIAL_ODOMETRY_HOME";
+
+impl WeightsPaths {
+    /// A relative path is looked for under each of [`WeightsPaths::roots`] in turn; the first
+    /// that holds it wins. Unfound, it stays relative, and loading it names it as given.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        find(p, &Self::roots())
+    }
+
+    /// The working directory, `$INERTIAL_ODOMETRY_HOME`, the install prefix's
+    /// `share/inertial_odometry` beside the binary's `bin/`, and the source tree it was built
+    /// from (where the shipped weights live in a checkout).
+    pub fn roots() -> Vec<PathBuf> {
+        let mut roots = vec![PathBuf::new()];
+        if let Some(home) = std::env::var_os(HOME_VARIABLE) {
+            roots.push(home.into());
+        }
+        if let Some(prefix) = std::env::current_exe()
+            .ok()
+            .and_then(|exe| exe.parent()?.parent().map(Path::to_path_buf))
+        {
+            roots.push(prefix.join("share/inertial_odometry"));
+        }
+        roots.push(env!("CARGO_MANIFEST_DIR").into());
+        roots
+    }
+}
+
+fn find(p: &Path, roots: &[PathBuf]) -> PathBuf {
+    if p.is_absolute() {
+        return p.to_path_buf();
+    }
+    roots
+        .iter()
+        .map(|root| root.join(p))
+        .find(|c| c.exists())
+        .unwrap_or_else(|| p.to_path_buf())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_weights_resolve_under_the_first_root_that_holds_them() {
+        let (empty, prefix) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let share = prefix.path().join("share/inertial_odometry");
+        std::fs::create_dir_all(share.join("models")).unwrap();
+        std::fs::write(share.join("models/a.bpk"), b"").unwrap();
+        let roots = [empty.path().to_path_buf(), share.clone()];
+        let p = Path::new("models/a.bpk");
+        assert_eq!(find(p, &roots), share.join(p));
+        assert_eq!(
+            find(Path::new("models/b.bpk"), &roots),
+            Path::new("models/b.bpk")
+        );
+        let shipped = WeightsPaths::default();
+        assert!(shipped.resolve(&shipped.ronin_resnet).is_file());
+    }
+}

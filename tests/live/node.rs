@@ -1,0 +1,306 @@
+//! The live node against real ROS 2 peers on loopback: rclpy (Fast DDS) plays a shared bag's
+//! `/imu` at its recorded timing and records what the node publishes, which must be what
+//! `replay` writes for the same bag. Each test has its own ROS_DOMAIN_ID.
+
+use crate::common;
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use inertial_odometry::bag::Bag;
+use inertial_odometry::msgs::{self, RosMessage};
+
+/// `inertial_odometry run ARGS` on loopback in `domain`, logging to `log`; `env` may override.
+fn node_command(domain: u32, log: &Path, args: &[&str], env: &[(&str, &str)]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"));
+    cmd.arg("run")
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env_remove("RUST_LOG")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd
+}
+
+fn start_node(domain: u32, log: &Path, args: &[&str]) -> Child {
+    node_command(domain, log, args, &[])
+        .spawn()
+        .expect("start the node")
+}
+
+/// SIGTERM, then the seconds until the node exited, and its exit code.
+fn terminate(mut node: Child) -> (f64, Option<i32>) {
+    let t = Instant::now();
+    let ok = Command::new("kill")
+        .args(["-TERM", &node.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill -TERM");
+    loop {
+        if let Some(status) = node.try_wait().unwrap() {
+            return (t.elapsed().as_secs_f64(), status.code());
+        }
+        if t.elapsed() > Duration::from_secs(10) {
+            let _ = node.kill();
+            return (f64::INFINITY, None);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn python_peer(domain: u32, script: &str, args: &[&str]) -> std::process::Output {
+    Command::new(common::python())
+        .arg(common::python_script(script))
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .output()
+        .expect("run the python peer")
+}
+
+fn odometry_in(bag: &Path) -> Vec<msgs::Odometry> {
+    let bag = Bag::open(bag).unwrap();
+    bag.messages()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic() == "/odom")
+        .map(|m| msgs::Odometry::from_cdr(&m.data).unwrap())
+        .collect()
+}
+
+/// What `replay BAG ARGS --out` writes on `/odom`.
+fn replayed_odometry(dir: &Path, bag: &str, args: &[&str]) -> Vec<msgs::Odometry> {
+    let out_bag = dir.join("replayed");
+    let out = out_bag.to_str().unwrap();
+    let mut all = vec!["replay", bag, "--out", out];
+    all.extend_from_slice(args);
+    common::run_ok(&all);
+    odometry_in(&out_bag)
+}
+
+/// Runs a Python peer beside the node (started with `node_args`) in `domain`, then stops the
+/// node with SIGTERM. Returns what the peer wrote, the node's log and its exit time.
+fn exchange(
+    domain: u32,
+    node_args: &[&str],
+    script: &str,
+    peer_args: &[&str],
+) -> (serde_json::Value, String, f64) {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("node.log");
+    let node = start_node(domain, &log, node_args);
+    let json = dir.path().join("peer.json");
+    let mut args = vec!["--out", json.to_str().unwrap()];
+    args.extend_from_slice(peer_args);
+    let peer = python_peer(domain, script, &args);
+    let (exit_seconds, code) = terminate(node);
+    let log = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        peer.status.success(),
+        "{script} failed:\n{}\nnode log:\n{log}",
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    assert_eq!(code, Some(0), "SIGTERM exit code; log:\n{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    (common::read_json(&json), log, exit_seconds)
+}
+
+/// The acceptance test of the node: a user's rclpy script beside `inertial_odometry run`.
+#[test]
+#[ignore = "full tier: loopback DDS and the Python peers"]
+fn rclpy_peer_receives_what_replay_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = common::val_bags()[0].clone();
+    let bag_s = bag.to_str().unwrap();
+    // The node runs one window per network call; so does this replay.
+    let expected = replayed_odometry(dir.path(), bag_s, &["--batch", "1"]);
+    let (seen, log, exit_seconds) = exchange(61, &[], "ros_peer.py", &["--bag", bag_s]);
+    assert!(exit_seconds < 2.0, "exit took {exit_seconds:.2} s");
+    let odom = seen["odom"].as_array().unwrap();
+    let played = seen["played_seconds"].as_f64().unwrap();
+    assert!(
+        (played - 119.5).abs() < 2.0,
+        "the player kept the recorded timing: {played:.1} s"
+    );
+    // One odometry per stride, the same as replay, with the same poses.
+    assert_eq!(odom.len(), expected.len(), "node log:\n{log}");
+    for (got, want) in odom.iter().zip(&expected) {
+        assert_eq!(got["frame"], "odom");
+        assert_eq!(got["child"], "base_link");
+        assert_eq!(got["stamp"].as_i64().unwrap(), want.header.stamp.to_nanos());
+        let p = &want.pose.pose.position;
+        for (axis, w) in [("x", p.x), ("y", p.y), ("z", p.z)] {
+            let g = got["pose"][axis].as_f64().unwrap();
+            assert!((g - w).abs() < 1e-6, "{axis}: {g} vs {w}");
+        }
+        let cov = got["twist_cov"].as_array().unwrap();
+        assert!(cov[0].as_f64().unwrap() > 0.0 && cov[7].as_f64().unwrap() > 0.0);
+    }
+    let stamps: Vec<i64> = odom.iter().map(|o| o["stamp"].as_i64().unwrap()).collect();
+    assert!(stamps.windows(2).all(|w| w[1] > w[0]), "stamps increase");
+
+    // The last path ends where the odometry ends.
+    let path = seen["paths"].as_array().unwrap().last().unwrap().clone();
+    let last = &odom.last().unwrap()["pose"];
+    assert_eq!(path["frame"], "odom");
+    assert_eq!(path["last"]["x"], last["x"]);
+    assert_eq!(path["last"]["y"], last["y"]);
+    assert!(path["poses"].as_u64().unwrap() <= 1000, "bounded path");
+
+    // rclpy sees the node, its topics with their types, and its parameters.
+    let graph = &seen["graph"];
+    let nodes: Vec<&str> = graph["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    assert!(nodes.contains(&"/inertial_odometry"), "{nodes:?}");
+    for (topic, ty) in [
+        ("/imu", "sensor_msgs/msg/Imu"),
+        ("/odom", "nav_msgs/msg/Odometry"),
+        ("/path", "nav_msgs/msg/Path"),
+    ] {
+        assert_eq!(graph["topics"][topic][0], ty, "{topic}");
+    }
+    let params = &seen["parameters"];
+    assert_eq!(params["method"], "ronin-resnet");
+    assert_eq!(params["pipeline.stride"], 10);
+    assert_eq!(params["output.odom_frame"], "odom");
+    assert_eq!(params["pipeline.orientation_source"], "auto");
+    let rejected = seen["set_rejected"].as_str().unwrap_or_default();
+    assert!(
+        rejected.contains("read-only"),
+        "set_parameters: {rejected:?}"
+    );
+}
+
+/// A plain Cyclone DDS application (no ROS libraries) exchanges with the node: its IMU in, our
+/// odometry out, equal to what replay computes from the same samples.
+#[test]
+#[ignore = "full tier: loopback DDS and the Python peers"]
+fn cyclone_dds_peer_exchanges_imu_and_odometry() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = common::val_bags()[2].clone();
+    let bag_s = bag.to_str().unwrap();
+    let expected = replayed_odometry(dir.path(), bag_s, &["--method", "pdr"]);
+    let (seen, _, _) = exchange(
+        62,
+        &["--method", "pdr"],
+        "cyclone_peer.py",
+        &["--bag", bag_s, "--seconds", "5"],
+    );
+    let odom = seen["odom"].as_array().unwrap();
+    // 5 s of IMU: the first window completes at 1 s, then one output per 50 ms.
+    assert!((79..=81).contains(&odom.len()), "{} outputs", odom.len());
+    // The pipeline is causal: the first outputs of the whole bag are these.
+    for (got, want) in odom.iter().zip(&expected) {
+        assert_eq!(got["stamp"].as_i64().unwrap(), want.header.stamp.to_nanos());
+        assert!((got["x"].as_f64().unwrap() - want.pose.pose.position.x).abs() < 1e-6);
+        assert!((got["y"].as_f64().unwrap() - want.pose.pose.position.y).abs() < 1e-6);
+        assert_eq!(got["child"], "base_link");
+        assert!(got["twist_var"].as_f64().unwrap() > 0.0);
+    }
+}
+
+fn run_node_briefly(
+    domain: u32,
+    args: &[&str],
+    env: &[(&str, &str)],
+    wait: f64,
+) -> (Option<i32>, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("node.log");
+    let mut node = node_command(domain, &log, args, env).spawn().unwrap();
+    let t = Instant::now();
+    while t.elapsed().as_secs_f64() < wait {
+        if node.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let code = match node.try_wait().unwrap() {
+        Some(status) => status.code(),
+        None => terminate(node).1,
+    };
+    (code, std::fs::read_to_string(&log).unwrap())
+}
+
+/// Start-up mistakes are one clear line and exit 1, before anything joins the network; a node
+/// left without IMU says so, repeatedly, and still stops cleanly.
+#[test]
+#[ignore = "full tier: loopback DDS and the Python peers"]
+fn bad_configuration_fails_clearly_and_silence_is_reported() {
+    // (arguments, environment, expected message)
+    type Case<'a> = (&'a [&'a str], &'a [(&'a str, &'a str)], &'a str);
+    let cases: [Case; 4] = [
+        (
+            &[],
+            &[("ROS_DOMAIN_ID", "500")],
+            "ROS_DOMAIN_ID=`500`: must be an integer from 0 to 232",
+        ),
+        (
+            &[],
+            &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "WIDE")],
+            "ROS_AUTOMATIC_DISCOVERY_RANGE=`WIDE`",
+        ),
+        (
+            &["--ros-args", "-p", "pipeline.strid:=3"],
+            &[],
+            "unknown field `strid`",
+        ),
+        (
+            &["--ros-args", "-p", "weights.ronin_resnet:=/nowhere/w.bpk"],
+            &[],
+            "/nowhere/w.bpk: weights file not found",
+        ),
+    ];
+    for (args, env, message) in cases {
+        let (code, log) = run_node_briefly(63, args, env, 20.0);
+        assert_eq!(code, Some(1), "{args:?} {env:?}: {log}");
+        assert!(log.contains(message), "{args:?} {env:?}: {log}");
+        assert!(!log.contains("panicked"), "{log}");
+    }
+    let (code, log) = run_node_briefly(64, &["--method", "zero"], &[], 12.0);
+    assert_eq!(code, Some(0), "{log}");
+    // One every 5 s once the node is up (start-up takes a fraction of a second).
+    let warnings = log.matches("no IMU message on /imu").count();
+    assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
+}
+
+/// Payloads that do not decode as sensor_msgs/Imu (a broken driver) are skipped and counted in
+/// a throttled log line; the good samples around them still make odometry.
+#[test]
+#[ignore = "full tier: loopback DDS and the Python peers"]
+fn undecodable_imu_messages_are_skipped_and_counted() {
+    let bag = common::val_bags()[2].clone();
+    let (seen, log, _) = exchange(
+        65,
+        &["--method", "pdr"],
+        "ros_peer.py",
+        &[
+            "--bag",
+            bag.to_str().unwrap(),
+            "--seconds",
+            "5",
+            "--garbage-every",
+            "25",
+        ],
+    );
+    let odom = seen["odom"].as_array().unwrap().len();
+    assert!((79..=81).contains(&odom), "{odom} outputs\n{log}");
+    assert!(log.contains("unreadable message(s) skipped"), "{log}");
+    let lines = log.matches("unreadable message(s) skipped").count();
+    assert!(lines <= 7, "throttled to about one line a second: {lines}");
+    // 5 s at ~94 Hz, one bad payload per 25 good ones.
+    assert!(
+        log.contains("(19 unreadable,") || log.contains("(20 unreadable,"),
+        "{log}"
+    );
+}

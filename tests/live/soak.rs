@@ -1,0 +1,190 @@
+//! Soak: the node fed simulated IMU over loopback at 200 Hz and at 1 kHz for a while (45 s each,
+//! `IO_SOAK_SECONDS` for the longer documented run): its memory stays flat, and every message
+//! DDS delivers is taken by the pipeline (none dropped by us).
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::thread;
+use std::time::{Duration, Instant};
+
+use inertial_odometry::msgs;
+use inertial_odometry::node::environment::{DiscoveryRange, Environment};
+use inertial_odometry::sim::{Event, SimConfig, SimError, simulate};
+use ros2_client::qos::History;
+use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile};
+
+fn seconds() -> f64 {
+    std::env::var("IO_SOAK_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(45.0)
+}
+
+fn imu_at(rate: f64, seconds: f64) -> Vec<msgs::Imu> {
+    let config = SimConfig {
+        imu_rate: rate,
+        duration: seconds,
+        jitter: 0.2 / rate,
+        ..SimConfig::default()
+    };
+    let mut out = Vec::new();
+    simulate::<SimError>(&config, |e| {
+        if let Event::Imu(m) = e {
+            out.push(m);
+        }
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+fn rss_kb(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS")
+}
+
+/// The number after `key` in the node's shutdown line.
+fn logged(log: &str, key: &str) -> u64 {
+    let line = log
+        .lines()
+        .find(|l| l.contains("stopping:"))
+        .unwrap_or_else(|| panic!("no shutdown line:\n{log}"));
+    let at = line
+        .find(key)
+        .unwrap_or_else(|| panic!("{key} not in {line}"));
+    line[..at]
+        .split(|c: char| !c.is_ascii_digit())
+        .rfind(|s| !s.is_empty())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count before {key} in {line}"))
+}
+
+struct Soak {
+    published: u64,
+    received: u64,
+    accepted: u64,
+    dropped: u64,
+    rss_start_kb: u64,
+    rss_end_kb: u64,
+    log: String,
+}
+
+fn soak(domain: u16, rate: f64, log_path: &Path) -> Soak {
+    let messages = imu_at(rate, seconds());
+    let mut node = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"))
+        .args(["run", "--method", "ronin-resnet"])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env_remove("RUST_LOG")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log_path).unwrap())
+        .spawn()
+        .expect("start the node");
+    let env = Environment {
+        domain_id: domain,
+        range: DiscoveryRange::Localhost,
+    };
+    let context = Context::from_domain_participant(env.participant().unwrap()).unwrap();
+    let mut player = context
+        .new_node(
+            NodeName::new("/", "soak_player").unwrap(),
+            NodeOptions::new(),
+        )
+        .unwrap();
+    // A deep writer history: with keep-last 1, RustDDS overwrites samples not yet sent.
+    let qos = QosProfile::subscription_default().history(History::KeepLast { depth: 1000 });
+    let topic = player
+        .create_topic(
+            &Name::new("/", "imu").unwrap(),
+            inertial_odometry::node::dds_type::<msgs::Imu>(),
+            &qos,
+        )
+        .unwrap();
+    let publisher = player
+        .create_publisher::<msgs::Imu>(&topic, Some(qos))
+        .unwrap();
+    let spinner = player.spinner().unwrap();
+    let spin = thread::spawn(move || smol::block_on(spinner.spin()));
+    smol::block_on(publisher.wait_for_subscription(&player));
+    thread::sleep(Duration::from_millis(500));
+    let start = Instant::now();
+    let first = messages[0].header.stamp.to_nanos();
+    let mut rss_start_kb = None;
+    for m in &messages {
+        let due = start + Duration::from_nanos((m.header.stamp.to_nanos() - first) as u64);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            thread::sleep(wait);
+        }
+        publisher.publish(m.clone()).expect("publish");
+        // Past start-up (weights loaded, first windows run): the baseline.
+        if rss_start_kb.is_none() && start.elapsed() > Duration::from_secs(10) {
+            rss_start_kb = Some(rss_kb(node.id()));
+        }
+    }
+    thread::sleep(Duration::from_millis(1500));
+    let rss_end_kb = rss_kb(node.id());
+    Command::new("kill")
+        .args(["-TERM", &node.id().to_string()])
+        .status()
+        .unwrap();
+    let status = node.wait().unwrap();
+    drop(publisher);
+    drop(player);
+    let _ = spin.join();
+    let log = std::fs::read_to_string(log_path).unwrap();
+    assert_eq!(status.code(), Some(0), "{log}");
+    Soak {
+        published: messages.len() as u64,
+        received: logged(&log, "IMU messages"),
+        accepted: logged(&log, "accepted"),
+        dropped: logged(&log, "dropped"),
+        rss_start_kb: rss_start_kb.expect("ran past 10 s"),
+        rss_end_kb,
+        log,
+    }
+}
+
+#[test]
+#[ignore = "full tier: loopback DDS and the Python peers"]
+fn node_memory_stays_flat_and_it_takes_every_sample_at_200_hz_and_1_khz() {
+    let dir = tempfile::tempdir().unwrap();
+    println!(
+        "rate Hz  seconds  published  received  accepted  dropped  RSS at 10 s kB  RSS at end kB"
+    );
+    for (domain, rate) in [(66, 200.0), (67, 1000.0)] {
+        let s = soak(domain, rate, &dir.path().join(format!("node{domain}.log")));
+        println!(
+            "{rate:7}  {:7}  {:9}  {:8}  {:8}  {:7}  {:14}  {:13}",
+            seconds(),
+            s.published,
+            s.received,
+            s.accepted,
+            s.dropped,
+            s.rss_start_kb,
+            s.rss_end_kb
+        );
+        // What DDS delivered, the pipeline took: nothing dropped by the node.
+        assert_eq!(s.accepted, s.received, "{}", s.log);
+        assert_eq!(s.dropped, 0, "{}", s.log);
+        // Loopback best-effort delivery: all of it on an idle machine; a machine busy compiling
+        // lost 4 % of the 1 kHz stream in DDS (never in the node, as the asserts above show).
+        assert!(
+            s.received as f64 >= 0.9 * s.published as f64,
+            "{} of {} delivered:\n{}",
+            s.received,
+            s.published,
+            s.log
+        );
+        // Flat: no growth beyond allocator noise once running.
+        assert!(
+            s.rss_end_kb < s.rss_start_kb + 16 * 1024,
+            "RSS grew from {} to {} kB",
+            s.rss_start_kb,
+            s.rss_end_kb
+        );
+    }
+}

@@ -1,0 +1,333 @@
+//! Networks as velocity sources: weights files, their errors, and a replay through a network.
+
+use crate::common;
+
+use std::path::Path;
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use inertial_odometry::nets::weights::{self, Architecture, WeightsInfo};
+use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, inference_device};
+
+fn save_random(arch: Architecture, path: &Path) {
+    let device = inference_device();
+    device.seed(11);
+    let net = arch.init(&device);
+    let info = WeightsInfo {
+        architecture: arch,
+        training: serde_json::Value::Null,
+        velocity_error: None,
+    };
+    weights::save(&net, &info, path).unwrap();
+}
+
+fn params_file(dir: &Path, ronin: &Path, paper: &Path) -> std::path::PathBuf {
+    let p = dir.join("params.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            // Random weights carry no measured error, so the twist deviation is given.
+            "inertial_odometry:\n  ros__parameters:\n    output: {{velocity_std: 0.5}}\n    weights:\n      ronin_resnet: {}\n      res2net_cbam: {}\n",
+            ronin.display(),
+            paper.display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn half_precision_weights_load_back_close_to_the_original() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ronin-resnet.bpk");
+    let arch = Architecture::RoninResnet(RoninResNetConfig::new());
+    let device = inference_device();
+    device.seed(11);
+    let net = arch.init(&device);
+    let info = WeightsInfo {
+        architecture: arch,
+        training: serde_json::json!({"note": "random"}),
+        velocity_error: None,
+    };
+    weights::save(&net, &info, &path).unwrap();
+    // f16 storage: about half the f32 size (4.6 M parameters).
+    let size = std::fs::metadata(&path).unwrap().len();
+    assert!((9_000_000..10_000_000).contains(&size), "{size} bytes");
+    let (loaded, _) = weights::load(&path, "ronin-resnet", &device).unwrap();
+    let x = Tensor::<3>::random([64, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+    let a = net.forward(x.clone());
+    let b = loaded.forward(x);
+    // Judged over the batch, not per element: single outputs near zero make relative
+    // per-element tolerances flaky, while what matters is the velocity error in m/s.
+    let rms = |t: Tensor<2>| t.powf_scalar(2.0).mean().sqrt().into_scalar::<f32>();
+    let (scale, diff) = (rms(a.clone()), rms(a.clone() - b.clone()));
+    let worst = (a - b).abs().max().into_scalar::<f32>();
+    assert!(scale > 0.1, "random net output scale {scale}");
+    assert!(diff < 0.01 * scale, "rms diff {diff} vs output rms {scale}");
+    assert!(worst < 0.01, "largest difference {worst} m/s");
+}
+
+#[test]
+fn missing_or_mismatched_weights_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let ronin = dir.path().join("ronin.bpk");
+    save_random(Architecture::RoninResnet(RoninResNetConfig::new()), &ronin);
+    let bag = common::demo().to_str().unwrap().to_string();
+
+    let missing = dir.path().join("nothing.bpk");
+    let params = params_file(dir.path(), &missing, &ronin);
+    let p = params.to_str().unwrap();
+    let o = common::run(&["replay", &bag, "--method", "ronin-resnet", "--params", p]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err.contains("nothing.bpk: weights file not found"), "{err}");
+
+    // RoNIN weights where the paper network's should be.
+    let o = common::run(&["replay", &bag, "--method", "res2net-cbam", "--params", p]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("the weights are for ronin-resnet, not res2net-cbam"),
+        "{err}"
+    );
+
+    // A description that claims another layout than the tensors hold.
+    let forged = dir.path().join("forged.bpk");
+    std::fs::copy(&ronin, &forged).unwrap();
+    let info = WeightsInfo {
+        architecture: Architecture::RoninResnet(RoninResNetConfig::new().with_fc_dim(256)),
+        training: serde_json::Value::Null,
+        velocity_error: None,
+    };
+    std::fs::write(
+        weights::info_path(&forged),
+        serde_json::to_string(&info).unwrap(),
+    )
+    .unwrap();
+    let params = params_file(dir.path(), &forged, &ronin);
+    let o = common::run(&[
+        "replay",
+        &bag,
+        "--method",
+        "ronin-resnet",
+        "--params",
+        params.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("does not match its architecture"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_network_drives_the_same_replay_pipeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = dir.path().join("paper.bpk");
+    // Small paper-net layout so the test stays quick; the pipeline does not care.
+    save_random(
+        Architecture::Res2netCbam(Res2NetCbamConfig::new().with_layers([1, 1, 1, 1])),
+        &paper,
+    );
+    let params = params_file(dir.path(), &paper, &paper);
+    let bag = common::demo().to_str().unwrap().to_string();
+    let replay = |batch: &str| {
+        let out_bag = dir.path().join(format!("out{batch}"));
+        let json = dir.path().join(format!("r{batch}.json"));
+        common::run_ok(&[
+            "replay",
+            &bag,
+            "--method",
+            "res2net-cbam",
+            "--params",
+            params.to_str().unwrap(),
+            "--out",
+            out_bag.to_str().unwrap(),
+            "--batch",
+            batch,
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        assert!(common::topic_count(&out_bag, "/odom").unwrap() > 2300);
+        common::read_json(&json)["bags"][0].clone()
+    };
+    // One window per call (as the node runs) and batches of 64 agree to float rounding.
+    let (single, batched) = (replay("1"), replay("64"));
+    assert_eq!(single["frames"], batched["frames"]);
+    for key in ["ate", "rte", "vel_rmse"] {
+        let (a, b) = (
+            single[key].as_f64().unwrap(),
+            batched[key].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() <= 1e-4 * a.abs(), "{key}: {a} vs {b}");
+    }
+}
+
+/// The weights shipped in params/ load into their architectures and produce finite velocities,
+/// with the validation error that sets the odometry covariance.
+#[test]
+fn shipped_weights_load_and_run() {
+    use inertial_odometry::align::AlignedSample;
+    use inertial_odometry::nets::source::{Inference, NetworkSource};
+    use inertial_odometry::resample::Window;
+    use inertial_odometry::sources::WeightsPaths;
+    use inertial_odometry::velocity::VelocitySource;
+    use nalgebra::{UnitQuaternion, Vector3};
+    let paths = WeightsPaths::default();
+    let samples: Vec<AlignedSample> = (0..200)
+        .map(|i| AlignedSample {
+            stamp_ns: i * 5_000_000,
+            gyro: Vector3::new(0.0, 0.0, 0.1),
+            accel: Vector3::new(0.3, 0.0, 9.81),
+            orientation: UnitQuaternion::identity(),
+        })
+        .collect();
+    for (path, name) in [
+        (&paths.ronin_resnet, "ronin-resnet"),
+        (&paths.res2net_cbam, "res2net-cbam"),
+    ] {
+        let mut source =
+            NetworkSource::load(&paths.resolve(path), name, Inference::default()).unwrap();
+        let error = source
+            .info()
+            .velocity_error
+            .expect("measured velocity error");
+        assert!(error.rmse > 0.0 && error.std_x > 0.0 && error.std_y > 0.0);
+        let v = source.velocity(&Window { samples: &samples });
+        assert!(
+            v.x.is_finite() && v.y.is_finite() && v.norm() < 10.0,
+            "{name}: {v}"
+        );
+    }
+}
+
+/// The default precision (bf16 products where the CPU has AVX512_BF16) keeps the shipped
+/// networks' output on a real bag: every velocity within 3 cm/s of the f32 products' (measured:
+/// at most 1.3, RMS 0.3), the velocity RMSE within 2 % and the integrated ATE and RTE within 3 %.
+#[test]
+#[ignore = "full tier: ../shared/data"]
+fn bf16_products_keep_the_shipped_networks_output() {
+    use inertial_odometry::bag::Bag;
+    use inertial_odometry::bag::Topics;
+    use inertial_odometry::nets::sgemm::Precision;
+    use inertial_odometry::nets::source::Inference;
+    use inertial_odometry::params::Params;
+    use inertial_odometry::replay::replay;
+    use inertial_odometry::velocity::Method;
+    let bag = Bag::open(&common::val_bags()[0]).unwrap();
+    let run = |precision: Precision| {
+        let params = Params {
+            // One pass a window: the ensemble would only average the same comparison.
+            inference: Inference {
+                precision,
+                yaw_ensemble: 1,
+            },
+            ..Params::default()
+        };
+        let methods = [Method::RoninResnet, Method::Res2netCbam];
+        replay(
+            &bag,
+            &Topics::default(),
+            params.setup(&methods).unwrap(),
+            &common::keep_estimates(),
+            None,
+            &mut |_| std::ops::ControlFlow::Continue(()),
+        )
+        .unwrap()
+        .runs
+    };
+    let (auto, exact) = (run(Precision::Auto), run(Precision::F32));
+    for (a, f) in auto.iter().zip(&exact) {
+        assert_eq!(a.estimates.len(), f.estimates.len());
+        assert!(a.estimates.len() > 2000);
+        let diffs: Vec<f64> = a
+            .estimates
+            .iter()
+            .zip(&f.estimates)
+            .map(|(a, f)| (a.velocity - f.velocity).norm())
+            .collect();
+        let worst = diffs.iter().copied().fold(0.0, f64::max);
+        let rms = (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64).sqrt();
+        assert!(
+            worst < 0.03 && rms < 0.006,
+            "{}: worst {worst} rms {rms} m/s",
+            a.method
+        );
+        let metrics = |r: &inertial_odometry::replay::Run| {
+            r.evaluation
+                .clone()
+                .unwrap()
+                .unwrap()
+                .score
+                .dense()
+                .unwrap()
+        };
+        let (ma, mf) = (metrics(a), metrics(f));
+        // ATE and RTE integrate the per-window differences above over minutes: 3 % (RoNIN-ResNet's
+        // bf16 ATE ends 0.05 m, 2.6 %, from f32's here; the paper network's RTE 0.05 m, 2.7 %).
+        for (name, x, y, share) in [
+            ("ate", ma.ate, mf.ate, 0.03),
+            ("rte", ma.rte, mf.rte, 0.03),
+            ("vel_rmse", ma.vel_rmse, mf.vel_rmse, 0.02),
+        ] {
+            assert!(
+                (x - y).abs() <= share * y,
+                "{}: {name} {x} vs {y}",
+                a.method
+            );
+        }
+    }
+}
+
+/// The yaw ensemble turns with its input: a window turned by a quarter turn gives the velocity
+/// turned by a quarter turn (exactly, up to float rounding), which a single pass of a shipped
+/// network does not (its output carries a bias fixed in the window's frame).
+#[test]
+fn the_yaw_ensemble_is_equivariant_where_a_single_pass_is_not() {
+    use inertial_odometry::align::AlignedSample;
+    use inertial_odometry::nets::sgemm::Precision;
+    use inertial_odometry::nets::source::{Inference, NetworkSource};
+    use inertial_odometry::resample::Window;
+    use inertial_odometry::sources::WeightsPaths;
+    use inertial_odometry::velocity::VelocitySource;
+    use nalgebra::{UnitComplex, UnitQuaternion, Vector3};
+    let mut rng = inertial_odometry::rng::Rng::new(3, 4, 5);
+    let mut noise = |scale: f64| Vector3::from_fn(|_, _| scale * rng.normal());
+    let walk: Vec<AlignedSample> = (0..200)
+        .map(|i| {
+            let t = i as f64 / 200.0;
+            let step = (std::f64::consts::TAU * 1.8 * t).sin();
+            AlignedSample {
+                stamp_ns: i * 5_000_000,
+                gyro: Vector3::new(0.3 * step, 0.2, 0.1) + noise(0.05),
+                accel: Vector3::new(1.5 * step, 0.4 * step, 9.81 + 2.0 * step) + noise(0.2),
+                orientation: UnitQuaternion::identity(),
+            }
+        })
+        .collect();
+    let quarter = UnitComplex::new(std::f64::consts::FRAC_PI_2);
+    let turned: Vec<AlignedSample> = walk
+        .iter()
+        .map(|s| {
+            let (g, a) = (quarter * s.gyro.xy(), quarter * s.accel.xy());
+            AlignedSample {
+                gyro: Vector3::new(g.x, g.y, s.gyro.z),
+                accel: Vector3::new(a.x, a.y, s.accel.z),
+                ..*s
+            }
+        })
+        .collect();
+    let paths = WeightsPaths::default();
+    let mismatch = |yaw_ensemble: usize| {
+        let inference = Inference {
+            precision: Precision::F32,
+            yaw_ensemble,
+        };
+        let path = paths.resolve(&paths.ronin_resnet);
+        let mut source = NetworkSource::load(&path, "ronin-resnet", inference).unwrap();
+        let v = source.velocity(&Window { samples: &walk });
+        let w = source.velocity(&Window { samples: &turned });
+        assert!(v.norm() > 0.05, "{v}");
+        (quarter * v - w).norm()
+    };
+    let (single, ensemble) = (mismatch(1), mismatch(4));
+    assert!(ensemble < 1e-4, "ensemble off by {ensemble} m/s");
+    assert!(single > 1e-3, "single pass off by only {single} m/s");
+}

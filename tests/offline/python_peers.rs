@@ -1,0 +1,110 @@
+//! Our bags and metrics checked by public Python tools: rosbags, mcap-ros2-support and evo
+//! (installed into .venv by scripts/setup-python.sh).
+
+use crate::common;
+
+use std::process::Command;
+
+fn python(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(common::python())
+        .args(args)
+        .output()
+        .expect("run python");
+    assert!(
+        out.status.success(),
+        "{args:?}\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON from the script")
+}
+
+fn relative(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-12)
+}
+
+#[test]
+#[ignore = "full tier: the Python peers (.venv) and ../shared/data"]
+fn ate_and_rte_agree_with_evo_ape_and_evo_rpe() {
+    let dir = tempfile::tempdir().unwrap();
+    for bag in common::val_bags() {
+        let name = bag.file_name().unwrap().to_str().unwrap();
+        let json = dir.path().join(format!("{name}.json"));
+        let tum = dir.path().join("tum");
+        common::run_ok(&[
+            "replay",
+            bag.to_str().unwrap(),
+            "--method",
+            "pdr",
+            "--tum",
+            tum.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        let ours = common::read_json(&json);
+        let ours = &ours["bags"][0];
+        let gt = tum.join(format!("{name}.gt.tum"));
+        let est = tum.join(format!("{name}.pdr.tum"));
+        // 20 outputs per second: 60 s and 10 s horizons.
+        let evo = python(&[
+            common::python_script("evo_metrics.py").to_str().unwrap(),
+            gt.to_str().unwrap(),
+            est.to_str().unwrap(),
+            "1200",
+            "200",
+        ]);
+        for (what, mine, theirs) in [
+            ("ATE", &ours["ate"], &evo["ape_rmse"]),
+            ("RTE", &ours["rte"], &evo["rpe_rmse"]["1200"]),
+            ("RTE@10s", &ours["rte_10s"], &evo["rpe_rmse"]["200"]),
+        ] {
+            let (mine, theirs) = (mine.as_f64().unwrap(), theirs.as_f64().unwrap());
+            assert!(
+                relative(mine, theirs) < 1e-3,
+                "{name} {what}: ours {mine}, evo {theirs}"
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore = "full tier: the Python peers (.venv) and ../shared/data"]
+fn replay_output_opens_in_rosbags_mcap_ros2_and_evo() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_bag = dir.path().join("replayed");
+    let bag = &common::val_bags()[2];
+    common::run_ok(&[
+        "replay",
+        bag.to_str().unwrap(),
+        "--method",
+        "pdr",
+        "--out",
+        out_bag.to_str().unwrap(),
+    ]);
+    let seen = python(&[
+        common::python_script("check_bag.py").to_str().unwrap(),
+        out_bag.to_str().unwrap(),
+    ]);
+    let ours = inertial_odometry::bag::Bag::open(&out_bag).unwrap();
+    let topics = ours.topics().unwrap();
+    for t in topics {
+        let n = t.count.unwrap();
+        assert!(n > 0);
+        assert_eq!(seen["rosbags"][&t.name], n, "rosbags on {}", t.name);
+        assert_eq!(seen["mcap_ros2"][&t.name], n, "mcap-ros2 on {}", t.name);
+        assert_eq!(seen["rosbags_types"][&t.name], t.type_name.as_str());
+    }
+    let odom = topics
+        .iter()
+        .find(|t| t.name == "/odom")
+        .unwrap()
+        .count
+        .unwrap();
+    let gt = topics
+        .iter()
+        .find(|t| t.name == "/ground_truth/pose")
+        .unwrap()
+        .count
+        .unwrap();
+    assert_eq!(seen["evo_traj"]["poses"], serde_json::json!([odom, gt]));
+}

@@ -1,0 +1,188 @@
+//! Training survives interruption: stopping mid-epoch and resuming gives the same loss curve and
+//! the same weights as an uninterrupted run with the same seed.
+
+use crate::common;
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use inertial_odometry::nets::weights::{self, Architecture};
+use inertial_odometry::nets::{RoninResNetConfig, inference_device};
+use inertial_odometry::pipeline::PipelineConfig;
+use inertial_odometry::train::{TrainConfig, TrainState, train};
+
+/// Training draws dropout masks and initial weights from the device's one random stream, which
+/// a second training in the same process would interleave with: the tests take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn link(bag: &Path, dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    std::os::unix::fs::symlink(bag, dir.join(bag.file_name().unwrap())).unwrap();
+}
+
+fn config(root: &Path) -> TrainConfig {
+    let tyrex = common::tyrex();
+    link(
+        &tyrex.join("train/Jakob_iPhone5_Dist_Texting"),
+        &root.join("train"),
+    );
+    link(
+        &tyrex.join("val/Jakob_iPhone5_NoDist_Texting"),
+        &root.join("val"),
+    );
+    TrainConfig {
+        architecture: Architecture::RoninResnet(RoninResNetConfig::new()),
+        train_dir: root.join("train"),
+        val_dir: root.join("val"),
+        epochs: 2,
+        epoch_windows: 24,
+        batch_size: 8,
+        learning_rate: 1e-3,
+        lr_factor: 0.1,
+        lr_patience: 10,
+        stride: 10,
+        val_stride: 400,
+        seed: 7,
+        pipeline: PipelineConfig::default(),
+        init: None,
+        // Augmented, so resuming must also replay the augmentation's draws.
+        augment_tilt: 0.05,
+        augment_clip: 0.5,
+        augment_spin: 4.0,
+        augment_stretch: 0.2,
+        keep_epochs: true,
+        waypoint_train_dir: None,
+        waypoint_val_dir: None,
+        leg_weight: 1.0,
+        leg_groups: 4,
+        legs_per_group: 4,
+    }
+}
+
+fn run(config: &TrainConfig, out: &Path, resume: bool, stop_after: Option<usize>) -> TrainState {
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut batches = 0;
+    let flag = stop.clone();
+    train(config, out, resume, stop, &mut |_| {}, &mut |_, _| {
+        batches += 1;
+        if Some(batches) == stop_after {
+            flag.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap()
+}
+
+#[test]
+#[ignore = "full tier: ../shared/data"]
+fn stopped_and_resumed_run_equals_an_uninterrupted_one() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let root = tempfile::tempdir().unwrap();
+    let config = config(root.path());
+    let straight = run(&config, &root.path().join("a"), false, None);
+    assert_eq!(straight.history.len(), 2);
+
+    // Stop inside the second epoch (3 batches per epoch), then resume.
+    let b = root.path().join("b");
+    let stopped = run(&config, &b, false, Some(4));
+    assert_eq!((stopped.epoch, stopped.batch), (1, 1));
+    assert_eq!(stopped.history.len(), 1);
+    let resumed = run(&config, &b, true, None);
+    assert_eq!(resumed.history.len(), 2);
+    for (x, y) in straight.history.iter().zip(&resumed.history) {
+        // Identical to the printed precision (and in practice bit for bit).
+        assert_eq!(
+            format!("{:.6} {:.6} {:.3}", x.train_loss, x.val_loss, x.val_ate),
+            format!("{:.6} {:.6} {:.3}", y.train_loss, y.val_loss, y.val_ate)
+        );
+    }
+    // The final weights compute the same velocities.
+    let velocities = |dir: &Path| {
+        let device = inference_device();
+        let record = burn::store::ModuleRecord::load(dir.join("checkpoint.bpk")).unwrap();
+        let net = config.architecture.init(&device).load_record(record);
+        device.seed(3);
+        let x = Tensor::<3>::random([2, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+        net.forward(x).into_data().try_to_vec::<f32>().unwrap()
+    };
+    assert_eq!(velocities(&root.path().join("a")), velocities(&b));
+    // Each epoch's weights were kept, loadable as shipped weights, with that epoch's record.
+    for dir in [root.path().join("a"), b.clone()] {
+        for epoch in [1, 2] {
+            let path = dir.join(format!("epochs/ronin-resnet-ep00{epoch}.bpk"));
+            let (_, info) = weights::load(&path, "ronin-resnet", &inference_device()).unwrap();
+            assert_eq!(info.training["epoch"], epoch, "{}", path.display());
+        }
+    }
+
+    // Resuming with other settings is refused.
+    let mut other = config.clone();
+    other.learning_rate = 1e-2;
+    let err = train(
+        &other,
+        &b,
+        true,
+        Arc::new(AtomicBool::new(false)),
+        &mut |_| {},
+        &mut |_, _| {},
+    );
+    assert!(err.unwrap_err().to_string().contains("other settings"));
+}
+
+#[test]
+#[ignore = "full tier: ../shared/data"]
+fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let root = tempfile::tempdir().unwrap();
+    let mut config = config(root.path());
+    config.epochs = 1;
+    config.learning_rate = 0.0;
+    // The shipped weights never saw a stretched window: a pace they were not trained on would
+    // blur what the frozen loss shows.
+    config.augment_stretch = 0.0;
+    let shipped =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/ronin-resnet.bpk");
+    let train_loss = |config: &TrainConfig, dir: &str| {
+        run(config, &root.path().join(dir), false, None).history[0].train_loss
+    };
+    let random = train_loss(&config, "random");
+    let tuned = TrainConfig {
+        init: Some(shipped.clone()),
+        ..config.clone()
+    };
+    // With a zero learning rate the loss is that of the shipped weights (in training mode, on a
+    // bag they were trained on): far below a random network's (0.099 against 0.195 for the
+    // RoNIN-ResNet fine-tuned on the ILC walks too, which no longer takes texting to mean slow).
+    let frozen = train_loss(&tuned, "frozen");
+    assert!(frozen < 0.6 * random, "{frozen} vs random {random}");
+    // With a learning rate the parameters move: batches after the first see other weights.
+    let moving = train_loss(
+        &TrainConfig {
+            learning_rate: 1e-4,
+            ..tuned.clone()
+        },
+        "moving",
+    );
+    assert!((moving - frozen).abs() > 1e-7, "{moving} vs {frozen}");
+    // Weights of another architecture are refused with the file named.
+    let other = TrainConfig {
+        init: Some(shipped.with_file_name("res2net-cbam.bpk")),
+        ..config
+    };
+    let err = train(
+        &other,
+        &root.path().join("other"),
+        false,
+        Arc::new(AtomicBool::new(false)),
+        &mut |_| {},
+        &mut |_, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("res2net-cbam.bpk") && err.contains("ronin-resnet"),
+        "{err}"
+    );
+}
