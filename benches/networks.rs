@@ -14,7 +14,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use inertial_odometry::nets::engine::{Act, FastNet};
-use inertial_odometry::nets::sgemm::Precision;
+use inertial_odometry::nets::sgemm::{Kernel, Options, Precision};
 use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet, training_device};
 
 fn time<F: FnMut()>(mut f: F, runs: usize) -> Vec<f64> {
@@ -135,9 +135,19 @@ fn main() {
     println!("| --- | --- | --- | --- | --- | --- |");
     let nets = networks(&Device::flex()).map(|(name, net)| (name, net.fold()));
     for (name, net) in &nets {
-        for (runtime, precision) in [("engine", Precision::Auto), ("engine f32", Precision::F32)] {
-            let fast = FastNet::new(net, precision);
-            bench(name, runtime, |b| engine_forward(&fast, b), quick);
+        // Every kernel this CPU has; bf16 products only exist on the AVX-512 one.
+        for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
+            for precision in [Precision::Auto, Precision::F32] {
+                if precision == Precision::Auto && kernel != Kernel::Avx512 {
+                    continue;
+                }
+                let runtime = match precision {
+                    Precision::F32 if kernel == Kernel::Avx512 => format!("engine {kernel} f32"),
+                    _ => format!("engine {kernel}"),
+                };
+                let fast = FastNet::new(net, Options { kernel, precision });
+                bench(name, &runtime, |b| engine_forward(&fast, b), quick);
+            }
         }
     }
     for (backend, device) in backends {

@@ -13,7 +13,7 @@ use crate::bag::{Bag, BagError, Topics, find_bags};
 use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::CbamPlacement;
-use crate::nets::sgemm::Precision;
+use crate::nets::sgemm::{KERNEL_VARIABLE, Kernel, Precision};
 use crate::nets::source::Inference;
 use crate::nets::weights::Architecture;
 use crate::nets::weights::WeightsError;
@@ -126,8 +126,12 @@ pub struct RunArgs {
 /// How the networks run.
 #[derive(Debug, Args)]
 pub struct Engine {
+    /// The matrix kernel: auto (the fastest this CPU has), avx512, avx2 or portable (the gemm
+    /// crate). Also INERTIAL_ODOMETRY_KERNEL.
+    #[arg(long)]
+    pub kernel: Option<String>,
     /// What the networks multiply in: auto (bf16 products, f32 sums, where the CPU has
-    /// AVX512_BF16; else f32) or f32.
+    /// AVX512_BF16 and the avx512 kernel runs; else f32) or f32.
     #[arg(long, default_value = "auto")]
     pub precision: Precision,
     /// Run each window N times, turned about the vertical by 360/N degree steps, and average
@@ -141,7 +145,13 @@ impl Engine {
         if self.yaw_ensemble == 0 {
             return Err(CliError::Usage("--yaw-ensemble must be at least 1".into()));
         }
+        let name = match &self.kernel {
+            Some(name) => name.clone(),
+            None => std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into()),
+        };
+        let kernel = Kernel::choose(name.trim()).map_err(CliError::Usage)?;
         Ok(Inference {
+            kernel,
             precision: self.precision,
             yaw_ensemble: self.yaw_ensemble,
         })

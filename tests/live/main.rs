@@ -7,3 +7,19 @@ mod common;
 
 mod node;
 mod soak;
+
+/// The soak measures delivery and memory, which other nodes on the same cores disturb: it
+/// holds this for writing and runs alone, the node tests hold it for reading, side by side.
+static CORES: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+fn cores_shared() -> std::sync::RwLockReadGuard<'static, ()> {
+    CORES
+        .read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn cores_alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    CORES
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}

@@ -115,6 +115,7 @@ fn exchange(
 #[test]
 #[ignore = "full tier: loopback DDS and the Python peers"]
 fn rclpy_peer_receives_what_replay_writes() {
+    let _cores = crate::cores_shared();
     let dir = tempfile::tempdir().unwrap();
     let bag = common::val_bags()[0].clone();
     let bag_s = bag.to_str().unwrap();
@@ -186,6 +187,7 @@ fn rclpy_peer_receives_what_replay_writes() {
 #[test]
 #[ignore = "full tier: loopback DDS and the Python peers"]
 fn cyclone_dds_peer_exchanges_imu_and_odometry() {
+    let _cores = crate::cores_shared();
     let dir = tempfile::tempdir().unwrap();
     let bag = common::val_bags()[2].clone();
     let bag_s = bag.to_str().unwrap();
@@ -237,6 +239,7 @@ fn run_node_briefly(
 #[test]
 #[ignore = "full tier: loopback DDS and the Python peers"]
 fn bad_configuration_fails_clearly_and_silence_is_reported() {
+    let _cores = crate::cores_shared();
     // (arguments, environment, expected message)
     type Case<'a> = (&'a [&'a str], &'a [(&'a str, &'a str)], &'a str);
     let cases: [Case; 4] = [
@@ -279,6 +282,7 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
 #[test]
 #[ignore = "full tier: loopback DDS and the Python peers"]
 fn undecodable_imu_messages_are_skipped_and_counted() {
+    let _cores = crate::cores_shared();
     let bag = common::val_bags()[2].clone();
     let (seen, log, _) = exchange(
         65,

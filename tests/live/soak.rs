@@ -151,6 +151,7 @@ fn soak(domain: u16, rate: f64, log_path: &Path) -> Soak {
 #[test]
 #[ignore = "full tier: loopback DDS and the Python peers"]
 fn node_memory_stays_flat_and_it_takes_every_sample_at_200_hz_and_1_khz() {
+    let _cores = crate::cores_alone();
     let dir = tempfile::tempdir().unwrap();
     println!(
         "rate Hz  seconds  published  received  accepted  dropped  RSS at 10 s kB  RSS at end kB"

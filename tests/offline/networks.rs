@@ -218,6 +218,7 @@ fn bf16_products_keep_the_shipped_networks_output() {
             inference: Inference {
                 precision,
                 yaw_ensemble: 1,
+                ..Inference::default()
             },
             ..Params::default()
         };
@@ -319,6 +320,7 @@ fn the_yaw_ensemble_is_equivariant_where_a_single_pass_is_not() {
         let inference = Inference {
             precision: Precision::F32,
             yaw_ensemble,
+            ..Inference::default()
         };
         let path = paths.resolve(&paths.ronin_resnet);
         let mut source = NetworkSource::load(&path, "ronin-resnet", inference).unwrap();

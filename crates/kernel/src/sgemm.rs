@@ -1,14 +1,15 @@
-//! The engine's matrix product, `C += A B` in f32: an AVX-512 kernel where the CPU has one, the
-//! `gemm` crate elsewhere.
+//! The engine's matrix product, `C += A B` in f32, by one of three [`Kernel`]s: AVX-512 where the
+//! CPU has it, AVX2 with FMA and F16C where it has those (most laptops, desktops and robot
+//! computers), and the `gemm` crate anywhere (aarch64 NEON included).
 //!
 //! Measured here (AMD EPYC, AVX-512), the `gemm` crate reaches about 41 GFLOP/s on one core
 //! whatever the shape, under half of what PyTorch's oneDNN gets from the same core; the network
 //! time is ~85 % matrix products. This kernel is the textbook one (Goto/BLIS): both operands
 //! packed into panels per 256-deep slice of the inner dimension, a 6 x 64 tile of C held in 24
-//! registers while the slice streams through, column panels shared out over the helper threads
-//! of [`team`](crate::team). A product whose output is narrow (a batch-1 window deep in the
-//! network has 7 columns) is computed transposed, so the 64-wide vector side runs along the long
-//! dimension. Such a product does a few multiply-adds per weight it reads, so memory bounds it:
+//! AVX-512 registers (6 x 16 in 12 AVX2 registers) while the slice streams through, column panels
+//! shared out over the helper threads of [`team`](crate::team). A product whose output is narrow
+//! (a batch-1 window deep in the network has 7 columns) is computed transposed, so the wide
+//! vector side runs along the long dimension. Such a product does a few multiply-adds per weight it reads, so memory bounds it:
 //! its weight panels are kept in f16 (converted to f32 in registers; the weights files store f16
 //! anyway) to halve the traffic.
 //!
@@ -19,8 +20,6 @@
 
 /// Rows of C per tile (broadcast operands).
 const MR: usize = 6;
-/// Columns of C per tile: four 16-lane registers.
-const NR: usize = 64;
 /// Depth of one packed slice: a 256 x 64 panel of B (64 KiB) stays in L2 while every tile row
 /// of A passes over it.
 const KC: usize = 256;
@@ -32,13 +31,105 @@ const KC: usize = 256;
 pub struct Packed {
     rows: usize,
     depth: usize,
+    kernel: Kernel,
     layout: Layout,
+}
+
+/// The matrix kernel that runs the products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Kernel {
+    /// 6 x 64 tiles in AVX-512 registers; bf16 products where the CPU has AVX512_BF16.
+    Avx512,
+    /// 6 x 16 tiles in AVX2 registers with FMA; the f16 weight panels widened by F16C.
+    Avx2,
+    /// The `gemm` crate: any CPU.
+    Portable,
+}
+
+/// The environment variable that forces a kernel (`auto`, `avx512`, `avx2` or `portable`), as
+/// the command line's `--kernel` does.
+pub const KERNEL_VARIABLE: &str = "INERTIAL_ODOMETRY_KERNEL";
+
+impl Kernel {
+    /// Fastest first.
+    pub const ALL: [Kernel; 3] = [Kernel::Avx512, Kernel::Avx2, Kernel::Portable];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Avx512 => "avx512",
+            Kernel::Avx2 => "avx2",
+            Kernel::Portable => "portable",
+        }
+    }
+
+    /// Whether this CPU has the kernel's instructions.
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Avx512 => avx512(),
+            Kernel::Avx2 => avx2(),
+            Kernel::Portable => true,
+        }
+    }
+
+    /// The fastest kernel this CPU runs.
+    pub fn best() -> Kernel {
+        Kernel::ALL
+            .into_iter()
+            .find(|k| k.available())
+            .unwrap_or(Kernel::Portable)
+    }
+
+    /// `auto` (the fastest here) or a kernel by name; one this CPU lacks is an error.
+    pub fn choose(name: &str) -> Result<Kernel, String> {
+        if name == "auto" {
+            return Ok(Kernel::best());
+        }
+        let kernel = Kernel::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| format!("unknown kernel {name:?} (auto, avx512, avx2 or portable)"))?;
+        if !kernel.available() {
+            return Err(format!("kernel {name}: this CPU lacks its instructions"));
+        }
+        Ok(kernel)
+    }
+
+    /// Columns of C per register tile (the portable kernel has none of its own).
+    fn nr(self) -> usize {
+        match self {
+            Kernel::Avx512 => 64,
+            Kernel::Avx2 => 16,
+            Kernel::Portable => 0,
+        }
+    }
+}
+
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// How the products of an engine run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Options {
+    pub kernel: Kernel,
+    pub precision: Precision,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            kernel: Kernel::best(),
+            precision: Precision::default(),
+        }
+    }
 }
 
 /// What the products of packed weights multiply in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
-    /// bf16 products where the CPU has AVX512_BF16, else f32.
+    /// bf16 products where the CPU has AVX512_BF16 and the AVX-512 kernel runs, else f32.
     #[default]
     Auto,
     /// f32 products (weights of narrow products in f16).
@@ -58,9 +149,9 @@ impl std::str::FromStr for Precision {
 }
 
 impl Precision {
-    /// Whether products run in bf16 here.
-    fn bf16(self) -> bool {
-        self == Precision::Auto && avx512_bf16()
+    /// Whether products by `kernel` run in bf16 here.
+    fn bf16(self, kernel: Kernel) -> bool {
+        self == Precision::Auto && kernel == Kernel::Avx512 && avx512_bf16()
     }
 }
 
@@ -69,65 +160,77 @@ enum Layout {
     /// bf16 pairs along the depth (`low | high << 16` = steps `2q`, `2q + 1`), in the same two
     /// arrangements as `Kernel`.
     Bf16 { panels: Vec<u32>, tiles: Vec<u32> },
-    Kernel {
+    Tiled {
         /// For the transposed product: panel `p`, step `kk`, lane `j` is `a[p * NR + j][kk]`,
-        /// f16.
+        /// f16, with the kernel's NR.
         panels: Vec<u16>,
         /// For the product as it stands: tile `t`, step `kk`, row `r` is `a[t * MR + r][kk]`.
         tiles: Vec<f32>,
     },
-    /// As given, for the `gemm` crate on CPUs without AVX-512.
+    /// As given, for the `gemm` crate.
     RowMajor(Vec<f32>),
 }
 
 impl Packed {
-    /// `a` is `rows x depth`, row-major.
-    pub fn new(a: &[f32], rows: usize, depth: usize, precision: Precision) -> Packed {
+    /// `a` is `rows x depth`, row-major, packed for `options.kernel`, which this CPU must have.
+    pub fn new(a: &[f32], rows: usize, depth: usize, options: Options) -> Packed {
         assert_eq!(a.len(), rows * depth);
-        if !avx512() {
-            return Packed {
-                rows,
-                depth,
-                layout: Layout::RowMajor(a.to_vec()),
-            };
-        }
-        if precision.bf16() {
-            let pairs = depth.div_ceil(2);
-            let mut panels = vec![0; rows.div_ceil(NR) * pairs * NR];
+        let kernel = options.kernel;
+        assert!(kernel.available(), "kernel {kernel} on a CPU without it");
+        let layout = if kernel == Kernel::Portable {
+            Layout::RowMajor(a.to_vec())
+        } else if options.precision.bf16(kernel) {
+            let (pairs, nr) = (depth.div_ceil(2), kernel.nr());
+            let mut panels = vec![0; rows.div_ceil(nr) * pairs * nr];
             let mut tiles = vec![0; rows.div_ceil(MR) * pairs * MR];
             for (i, row) in a.chunks(depth).enumerate() {
                 for (q, pair) in row.chunks(2).enumerate() {
                     let v = bf16_pair(pair[0], pair.get(1).copied().unwrap_or(0.0));
-                    panels[(i / NR * pairs + q) * NR + i % NR] = v;
+                    panels[(i / nr * pairs + q) * nr + i % nr] = v;
                     tiles[(i / MR * pairs + q) * MR + i % MR] = v;
                 }
             }
-            return Packed {
-                rows,
-                depth,
-                layout: Layout::Bf16 { panels, tiles },
-            };
-        }
-        let mut panels = vec![0; rows.div_ceil(NR) * depth * NR];
-        let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
-        for (i, row) in a.chunks_exact(depth).enumerate() {
-            for (kk, v) in row.iter().enumerate() {
-                panels[(i / NR * depth + kk) * NR + i % NR] = half::f16::from_f32(*v).to_bits();
-                tiles[(i / MR * depth + kk) * MR + i % MR] = *v;
+            Layout::Bf16 { panels, tiles }
+        } else {
+            let nr = kernel.nr();
+            let mut panels = vec![0; rows.div_ceil(nr) * depth * nr];
+            let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
+            for (i, row) in a.chunks_exact(depth).enumerate() {
+                for (kk, v) in row.iter().enumerate() {
+                    panels[(i / nr * depth + kk) * nr + i % nr] = half::f16::from_f32(*v).to_bits();
+                    tiles[(i / MR * depth + kk) * MR + i % MR] = *v;
+                }
             }
-        }
+            Layout::Tiled { panels, tiles }
+        };
         Packed {
             rows,
             depth,
-            layout: Layout::Kernel { panels, tiles },
+            kernel,
+            layout,
         }
+    }
+
+    /// The kernel the weights were packed for.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 }
 
-/// Whether the AVX-512 kernel runs here (else the `gemm` crate).
+/// Whether the AVX-512 kernel can run here.
 fn avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     return std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
+/// Whether the AVX2 kernel can run here (FMA for its products, F16C for its f16 panels).
+fn avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+        && std::arch::is_x86_feature_detected!("f16c");
     #[cfg(not(target_arch = "x86_64"))]
     return false;
 }
@@ -156,8 +259,10 @@ pub enum Left<'a> {
     Packed(&'a Packed),
 }
 
-/// `dst[m][n] += a[m][k] * b[k][n]`, all row-major and dense. `threads`: share the product out
-/// over the [`Team`](crate::team::Team)'s threads.
+/// `dst[m][n] += a[m][k] * b[k][n]`, all row-major and dense, by `kernel` (packed weights must
+/// have been packed for it). `threads`: share the product out over the
+/// [`Team`](crate::team::Team)'s threads.
+#[allow(clippy::too_many_arguments)]
 pub fn matmul_acc(
     dst: &mut [f32],
     a: Left<'_>,
@@ -165,15 +270,17 @@ pub fn matmul_acc(
     m: usize,
     k: usize,
     n: usize,
+    kernel: Kernel,
     threads: bool,
 ) {
     assert!(dst.len() == m * n && b.len() == k * n);
-    let (plain, kernel) = match a {
+    assert!(kernel.available(), "kernel {kernel} on a CPU without it");
+    let (plain, weights) = match a {
         Left::Plain(a) => (Some(a), Weights::Given),
         Left::Packed(p) => {
-            assert!(p.rows == m && p.depth == k);
+            assert!(p.rows == m && p.depth == k && p.kernel == kernel);
             match &p.layout {
-                Layout::Kernel { panels, tiles } => (None, Weights::F32 { panels, tiles }),
+                Layout::Tiled { panels, tiles } => (None, Weights::F32 { panels, tiles }),
                 Layout::Bf16 { panels, tiles } => (None, Weights::Bf16 { panels, tiles }),
                 Layout::RowMajor(a) => (Some(a.as_slice()), Weights::Given),
             }
@@ -181,7 +288,7 @@ pub fn matmul_acc(
     };
     assert!(plain.is_none_or(|a| a.len() == m * k));
     #[cfg(target_arch = "x86_64")]
-    if avx512() {
+    if kernel != Kernel::Portable {
         let c = Strided {
             ptr: dst.as_mut_ptr(),
             rs: n,
@@ -198,15 +305,15 @@ pub fn matmul_acc(
             rs: n,
             cs: 1,
         };
-        // SAFETY: the CPU has AVX-512F (checked above), and AVX512_BF16 where the weights are
-        // in bf16 (they are packed so only then); the views cover exactly the slices, whose
-        // lengths were checked (A is read through its packed layouts when it has them), and dst
-        // does not alias a or b.
-        unsafe { avx512::product(c, a, b, m, k, n, kernel, threads) };
+        // SAFETY: the CPU has the kernel's instructions (asserted above), and AVX512_BF16
+        // where the weights are in bf16 (they are packed so only then); the views cover exactly
+        // the slices, whose lengths were checked (A is read through its packed layouts when it
+        // has them), and dst does not alias a or b.
+        unsafe { x86::product(kernel, c, a, b, m, k, n, weights, threads) };
         return;
     }
     let Some(a) = plain else {
-        unreachable!("weights are packed for AVX-512 only where the CPU has it")
+        unreachable!("weights are packed in tiles only for the x86 kernels")
     };
     // SAFETY: dense row-major m x n, m x k and k x n buffers (checked above); dst is not aliased.
     unsafe {
@@ -284,71 +391,50 @@ impl Strided {
 }
 
 /// How much of the padded tiles holds real output, for the product computed as it stands
-/// (`m` rows in MR tiles, `n` columns in NR tiles).
-fn tile_use(m: usize, n: usize) -> f64 {
+/// (`m` rows in MR tiles, `n` columns in tiles `nr` wide).
+fn tile_use(m: usize, n: usize, nr: usize) -> f64 {
     let pad = |x: usize, t: usize| x as f64 / (x.div_ceil(t) * t) as f64;
-    pad(m, MR) * pad(n, NR)
+    pad(m, MR) * pad(n, nr)
 }
 
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
-    use std::arch::x86_64::*;
-
-    use super::{KC, MR, NR, Strided, Weights, tile_use};
+mod x86 {
+    use super::{KC, Kernel, MR, Strided, Weights, tile_use};
     use crate::team::Team;
 
-    /// The register tile both kernels share: `$steps` steps, each loading B's four vectors
-    /// (`$lanes(step, v)`) and updating every row's four accumulators with its A operand
-    /// (`$broadcast(step, r)`) through `$madd(acc, a, b)`. 24 named accumulators: as an array,
-    /// LLVM spilled part of it to the stack every step.
-    macro_rules! tile_steps {
-        ($steps:expr, $lanes:expr, $broadcast:expr, $madd:expr) => {{
-            let (lanes, broadcast, madd) = ($lanes, $broadcast, $madd);
-            let z = _mm512_setzero_ps();
-            let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
-            let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
-            let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
-            let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
-            let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
-            let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
-            for s in 0..$steps {
-                let (b0, b1, b2, b3) = (lanes(s, 0), lanes(s, 1), lanes(s, 2), lanes(s, 3));
-                // One row of the tile: A's operand for row r against B's four vectors.
-                let row = |r: usize, c: (__m512, __m512, __m512, __m512)| {
-                    let a = broadcast(s, r);
-                    (
-                        madd(c.0, a, b0),
-                        madd(c.1, a, b1),
-                        madd(c.2, a, b2),
-                        madd(c.3, a, b3),
-                    )
-                };
-                (c00, c01, c02, c03) = row(0, (c00, c01, c02, c03));
-                (c10, c11, c12, c13) = row(1, (c10, c11, c12, c13));
-                (c20, c21, c22, c23) = row(2, (c20, c21, c22, c23));
-                (c30, c31, c32, c33) = row(3, (c30, c31, c32, c33));
-                (c40, c41, c42, c43) = row(4, (c40, c41, c42, c43));
-                (c50, c51, c52, c53) = row(5, (c50, c51, c52, c53));
-            }
-            [
-                [c00, c01, c02, c03],
-                [c10, c11, c12, c13],
-                [c20, c21, c22, c23],
-                [c30, c31, c32, c33],
-                [c40, c41, c42, c43],
-                [c50, c51, c52, c53],
-            ]
-        }};
+    /// A kernel's register tile.
+    pub(super) trait Tile {
+        /// Columns of C per tile.
+        const NR: usize;
+
+        /// One MR x NR tile: `C[..mr][..nr] += sum over kc of a-column x b-row`; `b` holds f16
+        /// values when `HALF`, f32 otherwise.
+        ///
+        /// # Safety
+        /// The CPU has the kernel's instructions; the packed panels hold kc steps of NR (b) and
+        /// MR (a) values; the tile's mr x nr corner at `c` lies inside the matrix `view` is of.
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn tile<const HALF: bool>(
+            kc: usize,
+            a: *const f32,
+            b: *const u8,
+            c: *mut f32,
+            view: Strided,
+            mr: usize,
+            nr: usize,
+        );
     }
 
-    /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides; `weights` is A's packed
-    /// layouts, when it has them.
+    /// `C += A B` with `A` m x k, `B` k x n, `C` m x n, any strides, by `kernel` (AVX-512 or
+    /// AVX2); `weights` is A's packed layouts, when it has them.
     ///
     /// # Safety
-    /// The CPU has AVX-512F, and AVX512_BF16 and AVX512BW for bf16 weights; the views cover
-    /// valid matrices of those shapes (A's only where `weights` is `Given`); C aliases neither.
+    /// The CPU has the kernel's instructions, and AVX512_BF16 and AVX512BW for bf16 weights;
+    /// the views cover valid matrices of those shapes (A's only where `weights` is `Given`); C
+    /// aliases neither.
     #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn product(
+        kernel: Kernel,
         c: Strided,
         a: Strided,
         b: Strided,
@@ -361,15 +447,16 @@ mod avx512 {
         if m == 0 || n == 0 || k == 0 {
             return;
         }
-        // C^T = B^T A^T when that fills the 64-wide tiles better; A^T is then the right
-        // operand, already in panels where it is packed.
-        let transposed = tile_use(n, m) > tile_use(m, n);
+        let nr = kernel.nr();
+        // C^T = B^T A^T when that fills the wide tiles better; A^T is then the right operand,
+        // already in panels where it is packed.
+        let transposed = tile_use(n, m, nr) > tile_use(m, n, nr);
         let (c, a, b, m, n) = if transposed {
             (c.transposed(), b.transposed(), a.transposed(), n, m)
         } else {
             (c, a, b, m, n)
         };
-        let panels = n.div_ceil(NR);
+        let panels = n.div_ceil(nr);
         // Few flops: threads cost more than they save (2^18 multiply-adds: ~7 µs on one core;
         // measured best of 2^15..2^23 for batch 1 on two threads), so smaller products do not
         // even fetch the team (which would start its helper threads).
@@ -378,22 +465,24 @@ mod avx512 {
         let per = panels.div_ceil(threads);
         let work = |t: usize| {
             let range = t * per..((t + 1) * per).min(panels);
+            let (tiles_a, panels_b) = match (weights, transposed) {
+                (Weights::F32 { tiles, .. }, false) => (Some(tiles), None),
+                (Weights::F32 { panels, .. }, true) => (None, Some(panels)),
+                _ => (None, None),
+            };
             // SAFETY: as for `product`; each thread writes only the columns of its own panels.
             unsafe {
-                match (weights, transposed) {
-                    (Weights::Given, _) => columns(c, a, None, b, None, m, k, n, range),
-                    (Weights::F32 { tiles, .. }, false) => {
-                        columns(c, a, Some(tiles), b, None, m, k, n, range)
+                match (weights, transposed, kernel) {
+                    (Weights::Bf16 { tiles, .. }, false, _) => {
+                        avx512::columns_bf16(c, a, Ok(tiles), b, m, k, n, range)
                     }
-                    (Weights::F32 { panels, .. }, true) => {
-                        columns(c, a, None, b, Some(panels), m, k, n, range)
+                    (Weights::Bf16 { panels, .. }, true, _) => {
+                        avx512::columns_bf16(c, a, Err(panels), b, m, k, n, range)
                     }
-                    (Weights::Bf16 { tiles, .. }, false) => {
-                        columns_bf16(c, a, Ok(tiles), b, m, k, n, range)
+                    (_, _, Kernel::Avx512) => {
+                        avx512::columns(c, a, tiles_a, b, panels_b, m, k, n, range)
                     }
-                    (Weights::Bf16 { panels, .. }, true) => {
-                        columns_bf16(c, a, Err(panels), b, m, k, n, range)
-                    }
+                    (_, _, _) => avx2::columns(c, a, tiles_a, b, panels_b, m, k, n, range),
                 }
             }
         };
@@ -403,10 +492,14 @@ mod avx512 {
         }
     }
 
-    /// The product restricted to the column panels `panels` of C.
-    #[target_feature(enable = "avx512f")]
+    /// The product restricted to the column panels `panels` of C, in `T`'s tiles. Inlined into
+    /// each kernel's `columns`, so it is compiled with that kernel's instructions.
+    ///
+    /// # Safety
+    /// As for [`product`], with `T` the kernel.
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn columns(
+    pub(super) unsafe fn columns<T: Tile>(
         c: Strided,
         a: Strided,
         tiles_a: Option<&[f32]>,
@@ -419,7 +512,7 @@ mod avx512 {
     ) {
         let row_tiles = m.div_ceil(MR);
         let mut packed_a = vec![0.0f32; row_tiles * MR * KC];
-        let mut packed_b = vec![0.0f32; KC * NR];
+        let mut packed_b = vec![0.0f32; KC * T::NR];
         for k0 in (0..k).step_by(KC) {
             let kc = KC.min(k - k0);
             // Tile t of this slice: at t * tile_stride + slice_offset.
@@ -432,13 +525,14 @@ mod avx512 {
                 }
             };
             for p in panels.clone() {
-                let j0 = p * NR;
-                let nr = NR.min(n - j0);
+                let j0 = p * T::NR;
+                let nr = T::NR.min(n - j0);
                 // Panel p starts at step 0; this slice at step k0.
-                let given = panels_b.map(|all| &all[(p * k + k0) * NR..(p * k + k0 + kc) * NR]);
+                let given =
+                    panels_b.map(|all| &all[(p * k + k0) * T::NR..(p * k + k0 + kc) * T::NR]);
                 if given.is_none() {
                     // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
-                    unsafe { pack_b(&mut packed_b, b, k0, kc, j0, nr) };
+                    unsafe { pack_b(&mut packed_b, T::NR, b, k0, kc, j0, nr) };
                 }
                 for t in 0..row_tiles {
                     let i0 = t * MR;
@@ -452,10 +546,10 @@ mod avx512 {
                         let c_tile = c.at(i0, j0);
                         match given {
                             Some(half) => {
-                                tile::<true>(kc, a, half.as_ptr().cast(), c_tile, c, mr, nr)
+                                T::tile::<true>(kc, a, half.as_ptr().cast(), c_tile, c, mr, nr)
                             }
                             None => {
-                                tile::<false>(kc, a, packed_b.as_ptr().cast(), c_tile, c, mr, nr)
+                                T::tile::<false>(kc, a, packed_b.as_ptr().cast(), c_tile, c, mr, nr)
                             }
                         }
                     };
@@ -464,162 +558,11 @@ mod avx512 {
         }
     }
 
-    /// [`columns`] in bf16: the packed weights are A's tiles (`Ok`) or B's panels (`Err`); the
-    /// other operand is packed here, slice by slice.
-    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn columns_bf16(
-        c: Strided,
-        a: Strided,
-        weights: Result<&[u32], &[u32]>,
-        b: Strided,
-        m: usize,
-        k: usize,
-        n: usize,
-        panels: std::ops::Range<usize>,
-    ) {
-        let (row_tiles, pairs) = (m.div_ceil(MR), k.div_ceil(2));
-        let mut packed = match weights {
-            Ok(_) => vec![0u32; KC / 2 * NR],
-            Err(_) => vec![0u32; row_tiles * MR * KC / 2],
-        };
-        let mut row = vec![0u32; if weights.is_err() { row_tiles * MR } else { 0 }];
-        for k0 in (0..k).step_by(KC) {
-            let (kc, q0) = (KC.min(k - k0), k0 / 2);
-            let kp = kc.div_ceil(2);
-            if weights.is_err() {
-                // SAFETY: rows < m and columns k0..k0 + kc < k lie inside A.
-                unsafe { pack_a_bf16(&mut packed, &mut row, a, m, k0, kc) };
-            }
-            for p in panels.clone() {
-                let (j0, nr) = (p * NR, NR.min(n - p * NR));
-                if weights.is_ok() {
-                    // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
-                    unsafe { pack_b_bf16(&mut packed, b, k0, kc, j0, nr) };
-                }
-                for t in 0..row_tiles {
-                    // Tile t (panel p) of the whole depth starts at pair 0; this slice at q0.
-                    let (a_pairs, b_pairs) = match weights {
-                        Ok(tiles) => (&tiles[(t * pairs + q0) * MR..], &packed[..]),
-                        Err(all) => (&packed[t * MR * KC / 2..], &all[(p * pairs + q0) * NR..]),
-                    };
-                    assert!(a_pairs.len() >= kp * MR && b_pairs.len() >= kp * NR);
-                    let (i0, mr) = (t * MR, MR.min(m - t * MR));
-                    // SAFETY: the tile's mr x nr corner lies inside C; both operands hold kp
-                    // pairs of MR and NR values (asserted).
-                    unsafe {
-                        tile_bf16(
-                            kp,
-                            a_pairs.as_ptr(),
-                            b_pairs.as_ptr(),
-                            c.at(i0, j0),
-                            c,
-                            mr,
-                            nr,
-                        )
-                    };
-                }
-            }
-        }
-    }
-
-    /// [`pack_a`] as bf16 pairs: tile t, pair q, row r at `(t * KC / 2 + q) * MR + r`. A is
-    /// a transposed activation matrix (its columns contiguous); `row` has room for every tile.
-    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    unsafe fn pack_a_bf16(
-        dst: &mut [u32],
-        row: &mut [u32],
-        a: Strided,
-        m: usize,
-        k0: usize,
-        kc: usize,
-    ) {
-        assert!(a.rs == 1 && row.len() == m.div_ceil(MR) * MR);
-        for q in 0..kc.div_ceil(2) {
-            // SAFETY: columns k0 + 2q (and k0 + 2q + 1 inside the slice) hold m contiguous
-            // values inside A.
-            unsafe {
-                let hi = (2 * q + 1 < kc).then(|| a.at(0, k0 + 2 * q + 1).cast_const());
-                interleave(&mut row[..m], a.at(0, k0 + 2 * q), hi);
-            }
-            for (t, values) in row.chunks_exact(MR).enumerate() {
-                let at = t * MR * KC / 2 + q * MR;
-                dst[at..at + MR].copy_from_slice(values);
-            }
-        }
-    }
-
-    /// [`pack_b`] as bf16 pairs: pair q, column j at `q * NR + j`. B's rows are contiguous.
-    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    unsafe fn pack_b_bf16(dst: &mut [u32], b: Strided, k0: usize, kc: usize, j0: usize, nr: usize) {
-        assert_eq!(b.cs, 1);
-        for q in 0..kc.div_ceil(2) {
-            let row = &mut dst[q * NR..(q + 1) * NR];
-            // SAFETY: rows k0 + 2q (and k0 + 2q + 1 inside the slice) hold columns j0..j0 + nr
-            // contiguously inside B.
-            unsafe {
-                let hi = (2 * q + 1 < kc).then(|| b.at(k0 + 2 * q + 1, j0).cast_const());
-                interleave(&mut row[..nr], b.at(k0 + 2 * q, j0), hi);
-            }
-            row[nr..].fill(0);
-        }
-    }
-
-    /// `dst[j] = lo[j] | hi[j] << 16` in bf16 (`hi` absent: zero), 16 at a time.
+    /// A's rows in MR-row tiles, each `kc` steps of MR values (zero past row m).
     ///
     /// # Safety
-    /// `lo` and `hi` point at `dst.len()` readable values.
-    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    unsafe fn interleave(dst: &mut [u32], lo: *const f32, hi: Option<*const f32>) {
-        // Lane 2j of the result takes the low row's j, lane 2j + 1 the high row's.
-        let order: [i16; 32] = std::array::from_fn(|l| (l / 2 + l % 2 * 16) as i16);
-        // SAFETY: 32 i16 are one 512-bit vector.
-        let order = unsafe { _mm512_loadu_si512(order.as_ptr().cast()) };
-        for v in (0..dst.len()).step_by(16) {
-            let mask = (u32::MAX >> (32 - 16.min(dst.len() - v))) as __mmask16;
-            // SAFETY: the masked lanes lie inside `dst` and the rows (the caller's promise);
-            // a pair of 16 bf16 vectors is 512 bits, as __m512i.
-            unsafe {
-                let l = _mm512_maskz_loadu_ps(mask, lo.add(v));
-                let h = hi.map_or(_mm512_setzero_ps(), |h| {
-                    _mm512_maskz_loadu_ps(mask, h.add(v))
-                });
-                let both: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(h, l));
-                let pairs = _mm512_permutexvar_epi16(order, both);
-                _mm512_mask_storeu_epi32(dst[v..].as_mut_ptr().cast(), mask, pairs);
-            }
-        }
-    }
-
-    /// [`tile`] in bf16: `kp` pairs of MR (a) and NR (b) bf16 pairs.
-    #[target_feature(enable = "avx512f,avx512bf16")]
-    unsafe fn tile_bf16(
-        kp: usize,
-        a: *const u32,
-        b: *const u32,
-        c: *mut f32,
-        view: Strided,
-        mr: usize,
-        nr: usize,
-    ) {
-        // SAFETY: the packed operands hold kp pairs of NR (b) and MR (a) values; a u32 pair of
-        // bf16 and a 512-bit vector of them are the same bits as __m512bh.
-        let acc = tile_steps!(
-            kp,
-            |q: usize, v: usize| -> __m512bh {
-                unsafe { std::mem::transmute(_mm512_loadu_si512(b.add(q * NR + v * 16).cast())) }
-            },
-            |q: usize, r: usize| -> __m512bh {
-                unsafe { std::mem::transmute(_mm512_set1_epi32(*a.add(q * MR + r) as i32)) }
-            },
-            |acc, a, b| _mm512_dpbf16_ps(acc, a, b)
-        );
-        // SAFETY: the tile's mr x nr corner lies inside C.
-        unsafe { store(acc, c, view, mr, nr) };
-    }
-
-    /// A's rows in MR-row tiles, each `kc` steps of MR values (zero past row m).
-    #[target_feature(enable = "avx512f")]
+    /// Rows below m and columns `k0..k0 + kc` lie inside A.
+    #[inline(always)]
     unsafe fn pack_a(dst: &mut [f32], a: Strided, m: usize, k0: usize, kc: usize) {
         for t in 0..m.div_ceil(MR) {
             let tile = &mut dst[t * MR * KC..t * MR * KC + kc * MR];
@@ -637,11 +580,23 @@ mod avx512 {
         }
     }
 
-    /// `kc` rows of B's columns `j0..j0 + nr`, NR values a row (zero past column n).
-    #[target_feature(enable = "avx512f")]
-    unsafe fn pack_b(dst: &mut [f32], b: Strided, k0: usize, kc: usize, j0: usize, nr: usize) {
+    /// `kc` rows of B's columns `j0..j0 + nr`, `width` values a row (zero past column n).
+    ///
+    /// # Safety
+    /// Rows `k0..k0 + kc` and columns `j0..j0 + nr` lie inside B.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn pack_b(
+        dst: &mut [f32],
+        width: usize,
+        b: Strided,
+        k0: usize,
+        kc: usize,
+        j0: usize,
+        nr: usize,
+    ) {
         for kk in 0..kc {
-            let row = &mut dst[kk * NR..(kk + 1) * NR];
+            let row = &mut dst[kk * width..(kk + 1) * width];
             if b.cs == 1 {
                 // SAFETY: columns j0..j0 + nr of row k0 + kk are contiguous and inside B.
                 let src = unsafe { std::slice::from_raw_parts(b.at(k0 + kk, j0), nr) };
@@ -656,66 +611,453 @@ mod avx512 {
         }
     }
 
-    /// One MR x NR tile: `C[..mr][..nr] += sum over kc of a-column x b-row`; `b` holds f16
-    /// values when `HALF`, f32 otherwise.
-    #[target_feature(enable = "avx512f")]
-    unsafe fn tile<const HALF: bool>(
-        kc: usize,
-        a: *const f32,
-        b: *const u8,
+    /// Adds a tile spilled to rows of `W` values onto C's `mr x nr` corner at `c`.
+    ///
+    /// # Safety
+    /// That corner lies inside the matrix `view` is of.
+    #[inline(always)]
+    unsafe fn add_spilled<const W: usize>(
+        spill: &[[f32; W]; MR],
         c: *mut f32,
         view: Strided,
         mr: usize,
         nr: usize,
     ) {
-        // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
-        let acc = tile_steps!(
-            kc,
-            |kk: usize, v: usize| unsafe {
-                if HALF {
-                    let row = b.cast::<u16>().add(kk * NR + v * 16);
-                    _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
-                } else {
-                    _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + v * 16))
-                }
-            },
-            |kk: usize, r: usize| unsafe { _mm512_set1_ps(*a.add(kk * MR + r)) },
-            |acc, a, b| _mm512_fmadd_ps(a, b, acc)
-        );
-        // SAFETY: the tile's mr x nr corner lies inside C.
-        unsafe { store(acc, c, view, mr, nr) };
+        for (r, row) in spill.iter().enumerate().take(mr) {
+            for (j, v) in row.iter().enumerate().take(nr) {
+                // SAFETY: (r, j) inside the tile's valid corner, inside C.
+                unsafe { *c.add(r * view.rs + j * view.cs) += v };
+            }
+        }
     }
 
-    /// Adds a tile's accumulators onto C's `mr x nr` corner at `c`.
-    ///
-    /// # Safety
-    /// That corner lies inside the matrix `view` is of.
-    #[target_feature(enable = "avx512f")]
-    unsafe fn store(acc: [[__m512; 4]; MR], c: *mut f32, view: Strided, mr: usize, nr: usize) {
-        if view.cs == 1 && nr == NR {
-            for (r, acc_r) in acc.iter().enumerate().take(mr) {
-                for (q, v) in acc_r.iter().enumerate() {
-                    // SAFETY: row r < mr and 64 columns of the tile lie inside C, contiguous.
-                    unsafe {
-                        let p = c.add(r * view.rs + q * 16);
-                        _mm512_storeu_ps(p, _mm512_add_ps(_mm512_loadu_ps(p), *v));
+    mod avx512 {
+        use std::arch::x86_64::*;
+
+        use super::super::{KC, MR, Strided};
+        use super::{Tile, add_spilled};
+
+        /// Columns of C per tile: four 16-lane registers.
+        const NR: usize = 64;
+
+        pub(in super::super) struct Avx512;
+
+        impl Tile for Avx512 {
+            const NR: usize = NR;
+
+            #[inline(always)]
+            unsafe fn tile<const HALF: bool>(
+                kc: usize,
+                a: *const f32,
+                b: *const u8,
+                c: *mut f32,
+                view: Strided,
+                mr: usize,
+                nr: usize,
+            ) {
+                // SAFETY: the caller's promise.
+                unsafe { tile::<HALF>(kc, a, b, c, view, mr, nr) }
+            }
+        }
+
+        /// The register tile the f32 and bf16 kernels share: `$steps` steps, each loading B's four vectors
+        /// (`$lanes(step, v)`) and updating every row's four accumulators with its A operand
+        /// (`$broadcast(step, r)`) through `$madd(acc, a, b)`. 24 named accumulators: as an array,
+        /// LLVM spilled part of it to the stack every step.
+        macro_rules! tile_steps {
+            ($steps:expr, $lanes:expr, $broadcast:expr, $madd:expr) => {{
+                let (lanes, broadcast, madd) = ($lanes, $broadcast, $madd);
+                let z = _mm512_setzero_ps();
+                let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
+                let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
+                let (mut c20, mut c21, mut c22, mut c23) = (z, z, z, z);
+                let (mut c30, mut c31, mut c32, mut c33) = (z, z, z, z);
+                let (mut c40, mut c41, mut c42, mut c43) = (z, z, z, z);
+                let (mut c50, mut c51, mut c52, mut c53) = (z, z, z, z);
+                for s in 0..$steps {
+                    let (b0, b1, b2, b3) = (lanes(s, 0), lanes(s, 1), lanes(s, 2), lanes(s, 3));
+                    // One row of the tile: A's operand for row r against B's four vectors.
+                    let row = |r: usize, c: (__m512, __m512, __m512, __m512)| {
+                        let a = broadcast(s, r);
+                        (
+                            madd(c.0, a, b0),
+                            madd(c.1, a, b1),
+                            madd(c.2, a, b2),
+                            madd(c.3, a, b3),
+                        )
+                    };
+                    (c00, c01, c02, c03) = row(0, (c00, c01, c02, c03));
+                    (c10, c11, c12, c13) = row(1, (c10, c11, c12, c13));
+                    (c20, c21, c22, c23) = row(2, (c20, c21, c22, c23));
+                    (c30, c31, c32, c33) = row(3, (c30, c31, c32, c33));
+                    (c40, c41, c42, c43) = row(4, (c40, c41, c42, c43));
+                    (c50, c51, c52, c53) = row(5, (c50, c51, c52, c53));
+                }
+                [
+                    [c00, c01, c02, c03],
+                    [c10, c11, c12, c13],
+                    [c20, c21, c22, c23],
+                    [c30, c31, c32, c33],
+                    [c40, c41, c42, c43],
+                    [c50, c51, c52, c53],
+                ]
+            }};
+        }
+
+        /// [`super::columns`] in AVX-512.
+        ///
+        /// # Safety
+        /// As for [`super::product`], on a CPU with AVX-512F.
+        #[target_feature(enable = "avx512f")]
+        #[allow(clippy::too_many_arguments)]
+        pub(in super::super) unsafe fn columns(
+            c: Strided,
+            a: Strided,
+            tiles_a: Option<&[f32]>,
+            b: Strided,
+            panels_b: Option<&[u16]>,
+            m: usize,
+            k: usize,
+            n: usize,
+            panels: std::ops::Range<usize>,
+        ) {
+            // SAFETY: the caller's promise, with this kernel.
+            unsafe { super::columns::<Avx512>(c, a, tiles_a, b, panels_b, m, k, n, panels) }
+        }
+
+        /// [`columns`] in bf16: the packed weights are A's tiles (`Ok`) or B's panels (`Err`); the
+        /// other operand is packed here, slice by slice.
+        #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+        #[allow(clippy::too_many_arguments)]
+        pub(in super::super) unsafe fn columns_bf16(
+            c: Strided,
+            a: Strided,
+            weights: Result<&[u32], &[u32]>,
+            b: Strided,
+            m: usize,
+            k: usize,
+            n: usize,
+            panels: std::ops::Range<usize>,
+        ) {
+            let (row_tiles, pairs) = (m.div_ceil(MR), k.div_ceil(2));
+            let mut packed = match weights {
+                Ok(_) => vec![0u32; KC / 2 * NR],
+                Err(_) => vec![0u32; row_tiles * MR * KC / 2],
+            };
+            let mut row = vec![0u32; if weights.is_err() { row_tiles * MR } else { 0 }];
+            for k0 in (0..k).step_by(KC) {
+                let (kc, q0) = (KC.min(k - k0), k0 / 2);
+                let kp = kc.div_ceil(2);
+                if weights.is_err() {
+                    // SAFETY: rows < m and columns k0..k0 + kc < k lie inside A.
+                    unsafe { pack_a_bf16(&mut packed, &mut row, a, m, k0, kc) };
+                }
+                for p in panels.clone() {
+                    let (j0, nr) = (p * NR, NR.min(n - p * NR));
+                    if weights.is_ok() {
+                        // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
+                        unsafe { pack_b_bf16(&mut packed, b, k0, kc, j0, nr) };
+                    }
+                    for t in 0..row_tiles {
+                        // Tile t (panel p) of the whole depth starts at pair 0; this slice at q0.
+                        let (a_pairs, b_pairs) = match weights {
+                            Ok(tiles) => (&tiles[(t * pairs + q0) * MR..], &packed[..]),
+                            Err(all) => (&packed[t * MR * KC / 2..], &all[(p * pairs + q0) * NR..]),
+                        };
+                        assert!(a_pairs.len() >= kp * MR && b_pairs.len() >= kp * NR);
+                        let (i0, mr) = (t * MR, MR.min(m - t * MR));
+                        // SAFETY: the tile's mr x nr corner lies inside C; both operands hold kp
+                        // pairs of MR and NR values (asserted).
+                        unsafe {
+                            tile_bf16(
+                                kp,
+                                a_pairs.as_ptr(),
+                                b_pairs.as_ptr(),
+                                c.at(i0, j0),
+                                c,
+                                mr,
+                                nr,
+                            )
+                        };
                     }
                 }
             }
-        } else {
+        }
+
+        /// [`pack_a`] as bf16 pairs: tile t, pair q, row r at `(t * KC / 2 + q) * MR + r`. A is
+        /// a transposed activation matrix (its columns contiguous); `row` has room for every tile.
+        #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+        unsafe fn pack_a_bf16(
+            dst: &mut [u32],
+            row: &mut [u32],
+            a: Strided,
+            m: usize,
+            k0: usize,
+            kc: usize,
+        ) {
+            assert!(a.rs == 1 && row.len() == m.div_ceil(MR) * MR);
+            for q in 0..kc.div_ceil(2) {
+                // SAFETY: columns k0 + 2q (and k0 + 2q + 1 inside the slice) hold m contiguous
+                // values inside A.
+                unsafe {
+                    let hi = (2 * q + 1 < kc).then(|| a.at(0, k0 + 2 * q + 1).cast_const());
+                    interleave(&mut row[..m], a.at(0, k0 + 2 * q), hi);
+                }
+                for (t, values) in row.chunks_exact(MR).enumerate() {
+                    let at = t * MR * KC / 2 + q * MR;
+                    dst[at..at + MR].copy_from_slice(values);
+                }
+            }
+        }
+
+        /// [`pack_b`] as bf16 pairs: pair q, column j at `q * NR + j`. B's rows are contiguous.
+        #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+        unsafe fn pack_b_bf16(
+            dst: &mut [u32],
+            b: Strided,
+            k0: usize,
+            kc: usize,
+            j0: usize,
+            nr: usize,
+        ) {
+            assert_eq!(b.cs, 1);
+            for q in 0..kc.div_ceil(2) {
+                let row = &mut dst[q * NR..(q + 1) * NR];
+                // SAFETY: rows k0 + 2q (and k0 + 2q + 1 inside the slice) hold columns j0..j0 + nr
+                // contiguously inside B.
+                unsafe {
+                    let hi = (2 * q + 1 < kc).then(|| b.at(k0 + 2 * q + 1, j0).cast_const());
+                    interleave(&mut row[..nr], b.at(k0 + 2 * q, j0), hi);
+                }
+                row[nr..].fill(0);
+            }
+        }
+
+        /// `dst[j] = lo[j] | hi[j] << 16` in bf16 (`hi` absent: zero), 16 at a time.
+        ///
+        /// # Safety
+        /// `lo` and `hi` point at `dst.len()` readable values.
+        #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+        unsafe fn interleave(dst: &mut [u32], lo: *const f32, hi: Option<*const f32>) {
+            // Lane 2j of the result takes the low row's j, lane 2j + 1 the high row's.
+            let order: [i16; 32] = std::array::from_fn(|l| (l / 2 + l % 2 * 16) as i16);
+            // SAFETY: 32 i16 are one 512-bit vector.
+            let order = unsafe { _mm512_loadu_si512(order.as_ptr().cast()) };
+            for v in (0..dst.len()).step_by(16) {
+                let mask = (u32::MAX >> (32 - 16.min(dst.len() - v))) as __mmask16;
+                // SAFETY: the masked lanes lie inside `dst` and the rows (the caller's promise);
+                // a pair of 16 bf16 vectors is 512 bits, as __m512i.
+                unsafe {
+                    let l = _mm512_maskz_loadu_ps(mask, lo.add(v));
+                    let h = hi.map_or(_mm512_setzero_ps(), |h| {
+                        _mm512_maskz_loadu_ps(mask, h.add(v))
+                    });
+                    let both: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(h, l));
+                    let pairs = _mm512_permutexvar_epi16(order, both);
+                    _mm512_mask_storeu_epi32(dst[v..].as_mut_ptr().cast(), mask, pairs);
+                }
+            }
+        }
+
+        /// [`tile`] in bf16: `kp` pairs of MR (a) and NR (b) bf16 pairs.
+        #[target_feature(enable = "avx512f,avx512bf16")]
+        unsafe fn tile_bf16(
+            kp: usize,
+            a: *const u32,
+            b: *const u32,
+            c: *mut f32,
+            view: Strided,
+            mr: usize,
+            nr: usize,
+        ) {
+            // SAFETY: the packed operands hold kp pairs of NR (b) and MR (a) values; a u32 pair of
+            // bf16 and a 512-bit vector of them are the same bits as __m512bh.
+            let acc = tile_steps!(
+                kp,
+                |q: usize, v: usize| -> __m512bh {
+                    unsafe {
+                        std::mem::transmute(_mm512_loadu_si512(b.add(q * NR + v * 16).cast()))
+                    }
+                },
+                |q: usize, r: usize| -> __m512bh {
+                    unsafe { std::mem::transmute(_mm512_set1_epi32(*a.add(q * MR + r) as i32)) }
+                },
+                |acc, a, b| _mm512_dpbf16_ps(acc, a, b)
+            );
+            // SAFETY: the tile's mr x nr corner lies inside C.
+            unsafe { store(acc, c, view, mr, nr) };
+        }
+
+        /// One MR x NR tile (see [`Tile::tile`]).
+        #[target_feature(enable = "avx512f")]
+        unsafe fn tile<const HALF: bool>(
+            kc: usize,
+            a: *const f32,
+            b: *const u8,
+            c: *mut f32,
+            view: Strided,
+            mr: usize,
+            nr: usize,
+        ) {
+            // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+            let acc = tile_steps!(
+                kc,
+                |kk: usize, v: usize| unsafe {
+                    if HALF {
+                        let row = b.cast::<u16>().add(kk * NR + v * 16);
+                        _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
+                    } else {
+                        _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + v * 16))
+                    }
+                },
+                |kk: usize, r: usize| unsafe { _mm512_set1_ps(*a.add(kk * MR + r)) },
+                |acc, a, b| _mm512_fmadd_ps(a, b, acc)
+            );
+            // SAFETY: the tile's mr x nr corner lies inside C.
+            unsafe { store(acc, c, view, mr, nr) };
+        }
+
+        /// Adds a tile's accumulators onto C's `mr x nr` corner at `c`.
+        ///
+        /// # Safety
+        /// That corner lies inside the matrix `view` is of.
+        #[target_feature(enable = "avx512f")]
+        unsafe fn store(acc: [[__m512; 4]; MR], c: *mut f32, view: Strided, mr: usize, nr: usize) {
+            if view.cs == 1 && nr == NR {
+                for (r, acc_r) in acc.iter().enumerate().take(mr) {
+                    for (q, v) in acc_r.iter().enumerate() {
+                        // SAFETY: row r < mr and 64 columns of the tile lie inside C, contiguous.
+                        unsafe {
+                            let p = c.add(r * view.rs + q * 16);
+                            _mm512_storeu_ps(p, _mm512_add_ps(_mm512_loadu_ps(p), *v));
+                        }
+                    }
+                }
+            } else {
+                let mut spill = [[0.0f32; NR]; MR];
+                for (r, acc_r) in acc.iter().enumerate() {
+                    for (q, v) in acc_r.iter().enumerate() {
+                        // SAFETY: 16 floats fit at q * 16 in a row of NR.
+                        unsafe { _mm512_storeu_ps(spill[r][q * 16..].as_mut_ptr(), *v) };
+                    }
+                }
+                // SAFETY: the caller's promise.
+                unsafe { add_spilled(&spill, c, view, mr, nr) };
+            }
+        }
+    }
+
+    mod avx2 {
+        use std::arch::x86_64::*;
+
+        use super::super::{MR, Strided};
+        use super::{Tile, add_spilled};
+
+        /// Columns of C per tile: two 8-lane registers. With MR = 6 that is 12 accumulators, two
+        /// B vectors and one broadcast: 15 of the 16 registers.
+        const NR: usize = 16;
+
+        pub(in super::super) struct Avx2;
+
+        impl Tile for Avx2 {
+            const NR: usize = NR;
+
+            #[inline(always)]
+            unsafe fn tile<const HALF: bool>(
+                kc: usize,
+                a: *const f32,
+                b: *const u8,
+                c: *mut f32,
+                view: Strided,
+                mr: usize,
+                nr: usize,
+            ) {
+                // SAFETY: the caller's promise.
+                unsafe { tile::<HALF>(kc, a, b, c, view, mr, nr) }
+            }
+        }
+
+        /// [`super::columns`] in AVX2.
+        ///
+        /// # Safety
+        /// As for [`super::product`], on a CPU with AVX2, FMA and F16C.
+        #[target_feature(enable = "avx2,fma,f16c")]
+        #[allow(clippy::too_many_arguments)]
+        pub(in super::super) unsafe fn columns(
+            c: Strided,
+            a: Strided,
+            tiles_a: Option<&[f32]>,
+            b: Strided,
+            panels_b: Option<&[u16]>,
+            m: usize,
+            k: usize,
+            n: usize,
+            panels: std::ops::Range<usize>,
+        ) {
+            // SAFETY: the caller's promise, with this kernel.
+            unsafe { super::columns::<Avx2>(c, a, tiles_a, b, panels_b, m, k, n, panels) }
+        }
+
+        /// One MR x NR tile (see [`Tile::tile`]): 12 named accumulators, as in the AVX-512
+        /// kernel (an array of them was spilled to the stack).
+        #[target_feature(enable = "avx2,fma,f16c")]
+        unsafe fn tile<const HALF: bool>(
+            kc: usize,
+            a: *const f32,
+            b: *const u8,
+            c: *mut f32,
+            view: Strided,
+            mr: usize,
+            nr: usize,
+        ) {
+            let z = _mm256_setzero_ps();
+            let (mut c00, mut c01, mut c10, mut c11, mut c20, mut c21) = (z, z, z, z, z, z);
+            let (mut c30, mut c31, mut c40, mut c41, mut c50, mut c51) = (z, z, z, z, z, z);
+            for kk in 0..kc {
+                // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+                let (b0, b1, a) = unsafe {
+                    let (b0, b1) = if HALF {
+                        let row = b.cast::<u16>().add(kk * NR);
+                        (
+                            _mm256_cvtph_ps(_mm_loadu_si128(row.cast())),
+                            _mm256_cvtph_ps(_mm_loadu_si128(row.add(8).cast())),
+                        )
+                    } else {
+                        let row = b.cast::<f32>().add(kk * NR);
+                        (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)))
+                    };
+                    (b0, b1, a.add(kk * MR))
+                };
+                // One row of the tile: A's value for row r against B's two vectors.
+                let row = |r: usize, c: (__m256, __m256)| {
+                    // SAFETY: r < MR values of this step.
+                    let a = _mm256_set1_ps(unsafe { *a.add(r) });
+                    (_mm256_fmadd_ps(a, b0, c.0), _mm256_fmadd_ps(a, b1, c.1))
+                };
+                (c00, c01) = row(0, (c00, c01));
+                (c10, c11) = row(1, (c10, c11));
+                (c20, c21) = row(2, (c20, c21));
+                (c30, c31) = row(3, (c30, c31));
+                (c40, c41) = row(4, (c40, c41));
+                (c50, c51) = row(5, (c50, c51));
+            }
+            let acc = [
+                [c00, c01],
+                [c10, c11],
+                [c20, c21],
+                [c30, c31],
+                [c40, c41],
+                [c50, c51],
+            ];
             let mut spill = [[0.0f32; NR]; MR];
-            for (r, acc_r) in acc.iter().enumerate() {
+            for (row, acc_r) in spill.iter_mut().zip(&acc) {
                 for (q, v) in acc_r.iter().enumerate() {
-                    // SAFETY: 16 floats fit at q * 16 in a row of NR.
-                    unsafe { _mm512_storeu_ps(spill[r][q * 16..].as_mut_ptr(), *v) };
+                    // SAFETY: 8 floats fit at q * 8 in a row of NR.
+                    unsafe { _mm256_storeu_ps(row[q * 8..].as_mut_ptr(), *v) };
                 }
             }
-            for (r, row) in spill.iter().enumerate().take(mr) {
-                for (j, v) in row.iter().enumerate().take(nr) {
-                    // SAFETY: (r, j) inside the tile's valid corner, inside C.
-                    unsafe { *c.add(r * view.rs + j * view.cs) += v };
-                }
-            }
+            // SAFETY: the tile's mr x nr corner lies inside C.
+            unsafe { add_spilled(&spill, c, view, mr, nr) };
         }
     }
 }
@@ -736,8 +1078,9 @@ mod tests {
         c
     }
 
-    /// Every edge case of the tiling: shapes below, at and above the tile sizes and the slice
-    /// depth, narrow products that run transposed, and accumulation onto what dst held.
+    /// Every edge case of the tiling, on every kernel this CPU has: shapes below, at and above
+    /// the tile sizes and the slice depth, narrow products that run transposed, shared out over
+    /// the team or not, and accumulation onto what dst held.
     #[test]
     fn the_product_matches_a_plain_triple_loop() {
         let mut salt = 0;
@@ -762,21 +1105,42 @@ mod tests {
             };
             let (a, b, start) = (v(m * k), v(k * n), v(m * n));
             let want = naive(&a, &b, m, k, n);
-            let packed = [Precision::F32, Precision::Auto].map(|p| Packed::new(&a, m, k, p));
-            let [f32, auto] = &packed;
-            for given in [Left::Plain(&a), Left::Packed(f32), Left::Packed(auto)] {
-                let mut c = start.clone();
-                matmul_acc(&mut c, given, &b, m, k, n, true);
-                for i in 0..m * n {
-                    let w = want[i] + start[i] as f64;
-                    let tol = 1e-4 * (k as f64).sqrt() * (1.0 + w.abs());
-                    assert!(
-                        (c[i] as f64 - w).abs() < tol,
-                        "{m}x{k}x{n} at {i}: {} vs {w}",
-                        c[i]
-                    );
+            for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
+                let packed = [Precision::F32, Precision::Auto]
+                    .map(|precision| Packed::new(&a, m, k, Options { kernel, precision }));
+                let [f32, auto] = &packed;
+                for given in [Left::Plain(&a), Left::Packed(f32), Left::Packed(auto)] {
+                    for threads in [false, true] {
+                        let mut c = start.clone();
+                        matmul_acc(&mut c, given, &b, m, k, n, kernel, threads);
+                        for i in 0..m * n {
+                            let w = want[i] + start[i] as f64;
+                            let tol = 1e-4 * (k as f64).sqrt() * (1.0 + w.abs());
+                            assert!(
+                                (c[i] as f64 - w).abs() < tol,
+                                "{kernel} {m}x{k}x{n} at {i}: {} vs {w}",
+                                c[i]
+                            );
+                        }
+                    }
                 }
             }
         }
+    }
+
+    #[test]
+    fn kernels_are_chosen_by_name_and_only_where_the_cpu_has_them() {
+        assert_eq!(Kernel::choose("auto").unwrap(), Kernel::best());
+        assert_eq!(Kernel::choose("portable").unwrap(), Kernel::Portable);
+        for kernel in Kernel::ALL {
+            assert_eq!(Kernel::choose(kernel.name()).is_ok(), kernel.available());
+        }
+        assert!(
+            Kernel::choose("neon")
+                .unwrap_err()
+                .contains("unknown kernel")
+        );
+        // Where AVX-512 runs, AVX2 does too (every AVX-512 CPU has AVX2, FMA and F16C).
+        assert!(!Kernel::Avx512.available() || Kernel::Avx2.available());
     }
 }

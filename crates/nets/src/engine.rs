@@ -18,7 +18,7 @@ use super::blocks::ConvBn;
 use super::cbam::Cbam as BurnCbam;
 use super::res2net::{Bottle2neck as BurnBottle2neck, Res2NetCbam};
 use super::resnet::{BasicBlock as BurnBasicBlock, RoninResNet};
-use super::sgemm::{Left, Packed, Precision, matmul_acc};
+use super::sgemm::{Kernel, Left, Options, Packed, matmul_acc};
 
 /// Activations `[channels][batch][time]`, row-major: row `c` holds every window's time series of
 /// channel `c`, one after the other.
@@ -123,7 +123,7 @@ struct Conv {
 }
 
 impl Conv {
-    fn from_burn(conv: &Conv1d, precision: Precision) -> Conv {
+    fn from_burn(conv: &Conv1d, options: Options) -> Conv {
         let [channels_out, channels_in, kernel] = conv.weight.dims();
         assert_eq!(conv.groups, 1, "grouped convolutions are not used");
         let weight = tensor_data(conv.weight.val());
@@ -134,7 +134,7 @@ impl Conv {
             stride: conv.stride,
             // ConvBn pads kernel / 2 on both sides ("same" for odd kernels).
             padding: kernel / 2,
-            packed: Packed::new(&weight, channels_out, channels_in * kernel, precision),
+            packed: Packed::new(&weight, channels_out, channels_in * kernel, options),
             bias: conv
                 .bias
                 .as_ref()
@@ -143,9 +143,9 @@ impl Conv {
     }
 
     /// From a folded [`ConvBn`].
-    fn folded(c: &ConvBn, precision: Precision) -> Conv {
+    fn folded(c: &ConvBn, options: Options) -> Conv {
         assert!(c.bn.is_none(), "fold the network before compiling it");
-        Conv::from_burn(&c.conv, precision)
+        Conv::from_burn(&c.conv, options)
     }
 
     fn out_len(&self, len: usize) -> usize {
@@ -182,6 +182,7 @@ impl Conv {
                 self.channels_out,
                 k,
                 n,
+                self.packed.kernel(),
                 cx.threads,
             );
         } else {
@@ -194,6 +195,7 @@ impl Conv {
                 self.channels_out,
                 k,
                 n,
+                self.packed.kernel(),
                 cx.threads,
             );
         }
@@ -248,10 +250,11 @@ struct Dense {
     outputs: usize,
     weight: Vec<f32>,
     bias: Vec<f32>,
+    kernel: Kernel,
 }
 
 impl Dense {
-    fn from_burn(l: &BurnLinear) -> Dense {
+    fn from_burn(l: &BurnLinear, kernel: Kernel) -> Dense {
         let [inputs, outputs] = l.weight.dims();
         Dense {
             inputs,
@@ -261,6 +264,7 @@ impl Dense {
                 .bias
                 .as_ref()
                 .map_or_else(|| vec![0.0; outputs], |b| tensor_data(b.val())),
+            kernel,
         }
     }
 
@@ -275,6 +279,7 @@ impl Dense {
             batch,
             self.inputs,
             self.outputs,
+            self.kernel,
             cx.threads,
         );
         if relu {
@@ -324,13 +329,13 @@ struct Cbam {
 }
 
 impl Cbam {
-    fn new(c: &BurnCbam, precision: Precision) -> Cbam {
-        let mlp_in = Dense::from_burn(&c.mlp_in);
+    fn new(c: &BurnCbam, options: Options) -> Cbam {
+        let mlp_in = Dense::from_burn(&c.mlp_in, options.kernel);
         Cbam {
             channels: mlp_in.inputs,
             mlp_in,
-            mlp_out: Dense::from_burn(&c.mlp_out),
-            spatial: Conv::folded(&c.spatial, precision),
+            mlp_out: Dense::from_burn(&c.mlp_out, options.kernel),
+            spatial: Conv::folded(&c.spatial, options),
         }
     }
 
@@ -389,8 +394,8 @@ struct Bottle2neck {
 }
 
 impl Bottle2neck {
-    fn new(b: &BurnBottle2neck, precision: Precision) -> Bottle2neck {
-        let fold = |c: &ConvBn| Conv::folded(c, precision);
+    fn new(b: &BurnBottle2neck, options: Options) -> Bottle2neck {
+        let fold = |c: &ConvBn| Conv::folded(c, options);
         Bottle2neck {
             reduce: fold(&b.reduce),
             splits: b.splits.iter().map(fold).collect(),
@@ -454,23 +459,19 @@ pub struct FastRes2NetCbam {
 }
 
 impl FastRes2NetCbam {
-    pub fn new(net: &Res2NetCbam, precision: Precision) -> FastRes2NetCbam {
+    pub fn new(net: &Res2NetCbam, options: Options) -> FastRes2NetCbam {
         FastRes2NetCbam {
-            stem: Conv::folded(&net.stem, precision),
+            stem: Conv::folded(&net.stem, options),
             // Casting, folding and packing 20 M weights is most of a replay's start-up: in parallel.
             layers: net
                 .layers
                 .par_iter()
-                .map(|l| {
-                    l.par_iter()
-                        .map(|b| Bottle2neck::new(b, precision))
-                        .collect()
-                })
+                .map(|l| l.par_iter().map(|b| Bottle2neck::new(b, options)).collect())
                 .collect(),
-            cbam: Cbam::new(&net.cbam, precision),
+            cbam: Cbam::new(&net.cbam, options),
             cbam_before: net.cbam_before,
-            cbam_head: Cbam::new(&net.cbam_head, precision),
-            fc: Dense::from_burn(&net.fc),
+            cbam_head: Cbam::new(&net.cbam_head, options),
+            fc: Dense::from_burn(&net.fc, options.kernel),
         }
     }
 
@@ -525,8 +526,8 @@ pub struct FastRoninResNet {
 }
 
 impl FastRoninResNet {
-    pub fn new(net: &RoninResNet, precision: Precision) -> FastRoninResNet {
-        let fold = |c: &ConvBn| Conv::folded(c, precision);
+    pub fn new(net: &RoninResNet, options: Options) -> FastRoninResNet {
+        let fold = |c: &ConvBn| Conv::folded(c, options);
         let block = |b: &BurnBasicBlock| BasicBlock {
             conv1: fold(&b.conv1),
             conv2: fold(&b.conv2),
@@ -536,7 +537,7 @@ impl FastRoninResNet {
             stem: fold(&net.stem),
             blocks: net.blocks.iter().map(block).collect(),
             transform: fold(&net.transform),
-            fc: [&net.fc1, &net.fc2, &net.fc3].map(Dense::from_burn),
+            fc: [&net.fc1, &net.fc2, &net.fc3].map(|l| Dense::from_burn(l, options.kernel)),
         }
     }
 
@@ -624,14 +625,14 @@ impl Cx {
 }
 
 impl FastNet {
-    /// Compiles a folded network, its convolutions multiplying in `precision`.
-    pub fn new(net: &super::VelocityNet, precision: Precision) -> FastNet {
+    /// Compiles a folded network, its products run as `options` say.
+    pub fn new(net: &super::VelocityNet, options: Options) -> FastNet {
         match net {
             super::VelocityNet::RoninResNet(n) => {
-                FastNet::RoninResNet(FastRoninResNet::new(n, precision))
+                FastNet::RoninResNet(FastRoninResNet::new(n, options))
             }
             super::VelocityNet::Res2NetCbam(n) => {
-                FastNet::Res2NetCbam(FastRes2NetCbam::new(n, precision))
+                FastNet::Res2NetCbam(FastRes2NetCbam::new(n, options))
             }
         }
     }
@@ -644,6 +645,7 @@ mod tests {
         training_device,
     };
     use super::*;
+    use crate::sgemm::Precision;
     use crate::weights::Cast;
     use burn::tensor::{DType, Distribution};
 
@@ -678,19 +680,25 @@ mod tests {
                     .copy_from_slice(&v[(b * 6 + c) * 200..(b * 6 + c + 1) * 200]);
             }
         }
-        let got = FastNet::new(net, Precision::F32).forward(&act);
         let scale = want
             .iter()
             .map(|v| v.abs())
             .fold(0.0f32, f32::max)
             .max(1e-3);
-        for (g, w) in got.iter().zip(&want) {
-            assert!(
-                (g - w).abs() <= 1e-4 * scale,
-                "engine {g} vs burn {w} (scale {scale})"
-            );
+        for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
+            let options = Options {
+                kernel,
+                precision: Precision::F32,
+            };
+            let got = FastNet::new(net, options).forward(&act);
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() <= 1e-4 * scale,
+                    "engine ({kernel}) {g} vs burn {w} (scale {scale})"
+                );
+            }
+            assert_eq!(got.len(), want.len());
         }
-        assert_eq!(got.len(), want.len());
     }
 
     #[test]

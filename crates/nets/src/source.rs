@@ -6,7 +6,7 @@ use nalgebra::{UnitComplex, Vector2};
 
 use super::engine::{Act, FastNet};
 use super::inference_device;
-use super::sgemm::Precision;
+use super::sgemm::{Kernel, Options, Precision};
 use super::weights::{self, WeightsError, WeightsInfo};
 use inertial_odometry_core::resample::Window;
 use inertial_odometry_core::velocity::VelocitySource;
@@ -15,6 +15,8 @@ use inertial_odometry_core::velocity::VelocitySource;
 /// `get_parameters` reply holds no more values through RustDDS 0.15.1; see docs/node.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Inference {
+    /// The matrix kernel (`--kernel`; the fastest this CPU has by default).
+    pub kernel: Kernel,
     pub precision: Precision,
     /// Each window is run this many times, turned about the vertical in equal steps, and the
     /// velocities turned back and averaged (1: once, as trained).
@@ -31,6 +33,7 @@ pub struct Inference {
 impl Default for Inference {
     fn default() -> Self {
         Inference {
+            kernel: Kernel::best(),
             precision: Precision::default(),
             yaw_ensemble: 4,
         }
@@ -51,7 +54,13 @@ impl NetworkSource {
         let (net, info) = weights::load(path, expected, &inference_device())?;
         let n = inference.yaw_ensemble.max(1);
         Ok(NetworkSource {
-            net: FastNet::new(&net.fold(), inference.precision),
+            net: FastNet::new(
+                &net.fold(),
+                Options {
+                    kernel: inference.kernel,
+                    precision: inference.precision,
+                },
+            ),
             info,
             turns: (0..n)
                 .map(|k| UnitComplex::new(std::f64::consts::TAU * k as f64 / n as f64))

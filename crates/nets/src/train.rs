@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Augment, Leg, Sequence, Spin, WindowRef};
 use crate::engine::{Act, FastNet};
-use crate::sgemm::Precision;
+use crate::sgemm::Options;
 use crate::weights::{self, Architecture, VelocityError, WeightsError, WeightsInfo};
 use crate::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet, training_device};
 use inertial_odometry_core::bag::{BagError, Topics, find_bags};
@@ -595,7 +595,7 @@ fn validate(
     windows: &[Vec<usize>],
     config: &TrainConfig,
 ) -> Validation {
-    let net = FastNet::new(&net.valid().fold(), Precision::Auto);
+    let net = FastNet::new(&net.valid().fold(), Options::default());
     let predictions = predict(&net, sequences, windows, &config.pipeline);
     let leg_windows: Vec<Vec<usize>> = sequences
         .iter()
