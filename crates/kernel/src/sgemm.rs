@@ -51,7 +51,6 @@ pub enum Kernel {
 pub const KERNEL_VARIABLE: &str = "INERTIAL_ODOMETRY_KERNEL";
 
 impl Kernel {
-    /// Fastest first.
     pub const ALL: [Kernel; 3] = [Kernel::Avx512, Kernel::Avx2, Kernel::Portable];
 
     pub fn name(self) -> &'static str {
@@ -71,12 +70,16 @@ impl Kernel {
         }
     }
 
-    /// The fastest kernel this CPU runs.
+    /// The fastest kernel this CPU runs, as measured: AVX-512 where the CPU has it, else the
+    /// `gemm` crate. The AVX2 kernel reaches 56-68 GFLOP/s of a core's 78 on the networks'
+    /// products (AMD EPYC, 2.45 GHz) where `gemm`'s own AVX2 kernel reaches 60-75, so it is
+    /// not the default yet (`docs/performance.md`).
     pub fn best() -> Kernel {
-        Kernel::ALL
-            .into_iter()
-            .find(|k| k.available())
-            .unwrap_or(Kernel::Portable)
+        if avx512() {
+            Kernel::Avx512
+        } else {
+            Kernel::Portable
+        }
     }
 
     /// `auto` (the fastest here) or a kernel by name; one this CPU lacks is an error.
@@ -511,8 +514,51 @@ mod x86 {
         panels: std::ops::Range<usize>,
     ) {
         let row_tiles = m.div_ceil(MR);
-        let mut packed_a = vec![0.0f32; row_tiles * MR * KC];
-        let mut packed_b = vec![0.0f32; KC * T::NR];
+        SCRATCH.with_borrow_mut(|(packed_a, packed_b)| {
+            // Only the operands that are not packed already are packed here; each pack writes
+            // every value the tiles read, padding included.
+            if tiles_a.is_none() {
+                packed_a.resize(row_tiles * MR * KC, 0.0);
+            }
+            if panels_b.is_none() {
+                packed_b.resize(KC * T::NR, 0.0);
+            }
+            // SAFETY: the caller's promise.
+            unsafe {
+                slices::<T>(
+                    c, a, tiles_a, b, panels_b, m, k, n, panels, packed_a, packed_b,
+                )
+            }
+        });
+    }
+
+    thread_local! {
+        /// Each thread's packing buffers, kept between products: a fresh megabyte per product
+        /// cost page faults every call.
+        static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    }
+
+    /// [`columns`]' loop over the slices of the depth, with its packing buffers.
+    ///
+    /// # Safety
+    /// As for [`product`], with `T` the kernel.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn slices<T: Tile>(
+        c: Strided,
+        a: Strided,
+        tiles_a: Option<&[f32]>,
+        b: Strided,
+        panels_b: Option<&[u16]>,
+        m: usize,
+        k: usize,
+        n: usize,
+        panels: std::ops::Range<usize>,
+        packed_a: &mut [f32],
+        packed_b: &mut [f32],
+    ) {
+        let row_tiles = m.div_ceil(MR);
         for k0 in (0..k).step_by(KC) {
             let kc = KC.min(k - k0);
             // Tile t of this slice: at t * tile_stride + slice_offset.
@@ -520,8 +566,8 @@ mod x86 {
                 Some(all) => (all, k * MR, k0 * MR),
                 None => {
                     // SAFETY: rows < m and columns k0..k0 + kc < k lie inside A.
-                    unsafe { pack_a(&mut packed_a, a, m, k0, kc) };
-                    (packed_a.as_slice(), KC * MR, 0)
+                    unsafe { pack_a(packed_a, a, m, k0, kc) };
+                    (&*packed_a, KC * MR, 0)
                 }
             };
             for p in panels.clone() {
@@ -532,7 +578,7 @@ mod x86 {
                     panels_b.map(|all| &all[(p * k + k0) * T::NR..(p * k + k0 + kc) * T::NR]);
                 if given.is_none() {
                     // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
-                    unsafe { pack_b(&mut packed_b, T::NR, b, k0, kc, j0, nr) };
+                    unsafe { pack_b(packed_b, T::NR, b, k0, kc, j0, nr) };
                 }
                 for t in 0..row_tiles {
                     let i0 = t * MR;
@@ -1049,6 +1095,18 @@ mod x86 {
                 [c40, c41],
                 [c50, c51],
             ];
+            if view.cs == 1 && nr == NR {
+                for (r, acc_r) in acc.iter().enumerate().take(mr) {
+                    for (q, v) in acc_r.iter().enumerate() {
+                        // SAFETY: row r < mr and 16 columns of the tile lie inside C, contiguous.
+                        unsafe {
+                            let p = c.add(r * view.rs + q * 8);
+                            _mm256_storeu_ps(p, _mm256_add_ps(_mm256_loadu_ps(p), *v));
+                        }
+                    }
+                }
+                return;
+            }
             let mut spill = [[0.0f32; NR]; MR];
             for (row, acc_r) in spill.iter_mut().zip(&acc) {
                 for (q, v) in acc_r.iter().enumerate() {
