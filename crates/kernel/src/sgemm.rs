@@ -71,9 +71,9 @@ impl Kernel {
     }
 
     /// The fastest kernel this CPU runs, as measured: AVX-512 where the CPU has it, else the
-    /// `gemm` crate. The AVX2 kernel reaches 56-68 GFLOP/s of a core's 78 on the networks'
-    /// products (AMD EPYC, 2.45 GHz) where `gemm`'s own AVX2 kernel reaches 60-75, so it is
-    /// not the default yet (`docs/performance.md`).
+    /// `gemm` crate. The AVX2 kernel is level with `gemm`'s own AVX2 kernel on whole replays and
+    /// behind it on wide products (54-74 against 74-86 GFLOP/s on a Zen 3 core), so it is not
+    /// the default yet (`docs/performance.md`).
     pub fn best() -> Kernel {
         if avx512() {
             Kernel::Avx512
@@ -521,7 +521,7 @@ mod x86 {
                 packed_a.resize(row_tiles * MR * KC, 0.0);
             }
             if panels_b.is_none() {
-                packed_b.resize(KC * T::NR, 0.0);
+                packed_b.resize(panels.len() * KC * T::NR, 0.0);
             }
             // SAFETY: the caller's promise.
             unsafe {
@@ -570,39 +570,51 @@ mod x86 {
                     (&*packed_a, KC * MR, 0)
                 }
             };
-            for p in panels.clone() {
-                let j0 = p * T::NR;
-                let nr = T::NR.min(n - j0);
-                // Panel p starts at step 0; this slice at step k0.
-                let given =
-                    panels_b.map(|all| &all[(p * k + k0) * T::NR..(p * k + k0 + kc) * T::NR]);
-                if given.is_none() {
+            // B's panels of this slice, packed once (unless packed already) ...
+            let width = T::NR;
+            if panels_b.is_none() {
+                for (q, p) in panels.clone().enumerate() {
+                    let j0 = p * width;
+                    let panel = &mut packed_b[q * KC * width..(q + 1) * KC * width];
                     // SAFETY: rows k0..k0 + kc and columns j0..j0 + nr lie inside B.
-                    unsafe { pack_b(packed_b, T::NR, b, k0, kc, j0, nr) };
+                    unsafe { pack_b(panel, width, b, k0, kc, j0, width.min(n - j0)) };
                 }
-                for t in 0..row_tiles {
-                    let i0 = t * MR;
-                    let (a, mr) = (
-                        a_tiles[t * tile_stride + slice_offset..].as_ptr(),
-                        MR.min(m - i0),
-                    );
-                    // SAFETY: the tile's mr x nr corner lies inside C; the panels hold kc
-                    // slices of MR and NR values.
-                    unsafe {
-                        let c_tile = c.at(i0, j0);
-                        match given {
-                            Some(half) => {
-                                T::tile::<true>(kc, a, half.as_ptr().cast(), c_tile, c, mr, nr)
-                            }
-                            None => {
-                                T::tile::<false>(kc, a, packed_b.as_ptr().cast(), c_tile, c, mr, nr)
-                            }
-                        }
+            }
+            // ... then A in blocks of row tiles small enough to stay in L2 while every panel
+            // passes over them (the panel itself stays in L1), not all of A from L3 per panel.
+            for block in (0..row_tiles).step_by(BLOCK_TILES) {
+                for (q, p) in panels.clone().enumerate() {
+                    let j0 = p * width;
+                    let nr = width.min(n - j0);
+                    // Panel p starts at step 0; this slice at step k0.
+                    let (half, panel) = match panels_b {
+                        Some(all) => (true, all[(p * k + k0) * width..].as_ptr().cast::<u8>()),
+                        None => (false, packed_b[q * KC * width..].as_ptr().cast::<u8>()),
                     };
+                    for t in block..(block + BLOCK_TILES).min(row_tiles) {
+                        let i0 = t * MR;
+                        let (a, mr) = (
+                            a_tiles[t * tile_stride + slice_offset..].as_ptr(),
+                            MR.min(m - i0),
+                        );
+                        // SAFETY: the tile's mr x nr corner lies inside C; the panels hold kc
+                        // slices of MR and NR values.
+                        unsafe {
+                            let c_tile = c.at(i0, j0);
+                            if half {
+                                T::tile::<true>(kc, a, panel, c_tile, c, mr, nr)
+                            } else {
+                                T::tile::<false>(kc, a, panel, c_tile, c, mr, nr)
+                            }
+                        };
+                    }
                 }
             }
         }
     }
+
+    /// Row tiles of A per block: 16 x 6 rows x 256 steps of f32 is 96 KiB.
+    const BLOCK_TILES: usize = 16;
 
     /// A's rows in MR-row tiles, each `kc` steps of MR values (zero past row m).
     ///
