@@ -5,13 +5,15 @@
 //! In one process on loopback (ROS_DOMAIN_ID 90 by default): a ros2-client publisher plays
 //! a val bag's `/imu` at its recorded rate into `node::run`, as a driver would.
 //!
-//! `cargo bench --bench node_latency [-- --seconds S] [-- METHOD ...]`
+//! `cargo bench --bench node_latency [-- --seconds S] [-- METHOD ...]`; the networks run on the
+//! kernel `INERTIAL_ODOMETRY_KERNEL` names, as the node's `--kernel` (default: auto).
 
 use std::thread;
 use std::time::{Duration, Instant};
 
 use inertial_odometry::bag::Bag;
 use inertial_odometry::msgs::{self, RosMessage};
+use inertial_odometry::nets::sgemm::{KERNEL_VARIABLE, Kernel};
 use inertial_odometry::node::environment::{DiscoveryRange, Environment};
 use inertial_odometry::node::{self, NodeStats};
 use inertial_odometry::params::Params;
@@ -42,10 +44,12 @@ fn imu_messages(seconds: f64) -> Vec<(i64, msgs::Imu)> {
 }
 
 fn measure(method: &str, messages: &[(i64, msgs::Imu)], env: Environment) -> NodeStats {
-    let params = Params {
+    let kernel = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());
+    let mut params = Params {
         method: method.parse().expect("a method name"),
         ..Params::default()
     };
+    params.inference.kernel = Kernel::choose(&kernel).expect("a kernel this CPU has");
     let (stop, stopped) = smol::channel::bounded(1);
     let node = thread::spawn(move || node::run(&params, &RosArgs::default(), env, stopped));
 
@@ -122,9 +126,10 @@ fn main() {
     let messages = imu_messages(seconds);
     println!(
         "node latency, IMU taken -> odometry published; {} IMU messages ({seconds} s of {BAG}) at \
-         the recorded rate, loopback domain {domain}, {} threads",
+         the recorded rate, loopback domain {domain}, {} threads, kernel {}",
         messages.len(),
-        thread::available_parallelism().map_or(1, |n| n.get())
+        thread::available_parallelism().map_or(1, |n| n.get()),
+        std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into())
     );
     println!("| method | outputs | p50 ms | p99 ms | dropped IMU |");
     println!("|---|---|---|---|---|");
