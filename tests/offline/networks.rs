@@ -211,6 +211,11 @@ fn bf16_products_keep_the_shipped_networks_output() {
     use inertial_odometry::params::Params;
     use inertial_odometry::replay::replay;
     use inertial_odometry::velocity::Method;
+    if !Inference::default().kernel.bf16() {
+        // Both runs would multiply in f32: nothing to compare. Said, not passed silently.
+        eprintln!("bf16_products_keep_the_shipped_networks_output: not run, no AVX512_BF16 here");
+        return;
+    }
     let bag = Bag::open(&common::val_bags()[0]).unwrap();
     let run = |precision: Precision| {
         let params = Params {

@@ -82,6 +82,11 @@ impl Kernel {
         }
     }
 
+    /// Whether `Precision::Auto` multiplies in bf16 on this kernel here.
+    pub fn bf16(self) -> bool {
+        Precision::Auto.bf16(self)
+    }
+
     /// `auto` (the fastest here) or a kernel by name; one this CPU lacks is an error.
     pub fn choose(name: &str) -> Result<Kernel, String> {
         if name == "auto" {
