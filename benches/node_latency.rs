@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use inertial_odometry::bag::Bag;
 use inertial_odometry::msgs::{self, RosMessage};
-use inertial_odometry::nets::sgemm::{KERNEL_VARIABLE, Kernel};
+use inertial_odometry::nets::sgemm::Kernel;
 use inertial_odometry::node::environment::{DiscoveryRange, Environment};
 use inertial_odometry::node::{self, NodeStats};
 use inertial_odometry::params::Params;
@@ -43,13 +43,17 @@ fn imu_messages(seconds: f64) -> Vec<(i64, msgs::Imu)> {
     out
 }
 
-fn measure(method: &str, messages: &[(i64, msgs::Imu)], env: Environment) -> NodeStats {
-    let kernel = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());
+fn measure(
+    method: &str,
+    kernel: Kernel,
+    messages: &[(i64, msgs::Imu)],
+    env: Environment,
+) -> NodeStats {
     let mut params = Params {
         method: method.parse().expect("a method name"),
         ..Params::default()
     };
-    params.inference.kernel = Kernel::choose(&kernel).expect("a kernel this CPU has");
+    params.inference.kernel = kernel;
     let (stop, stopped) = smol::channel::bounded(1);
     let node = thread::spawn(move || node::run(&params, &RosArgs::default(), env, stopped));
 
@@ -124,17 +128,18 @@ fn main() {
         range: DiscoveryRange::Localhost,
     };
     let messages = imu_messages(seconds);
+    let kernel = Kernel::from_env().expect("a kernel this CPU has");
     println!(
         "node latency, IMU taken -> odometry published; {} IMU messages ({seconds} s of {BAG}) at \
          the recorded rate, loopback domain {domain}, {} threads, kernel {}",
         messages.len(),
         thread::available_parallelism().map_or(1, |n| n.get()),
-        std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into())
+        kernel
     );
     println!("| method | outputs | p50 ms | p99 ms | dropped IMU |");
     println!("|---|---|---|---|---|");
     for method in &methods {
-        let stats = measure(method, &messages, env);
+        let stats = measure(method, kernel, &messages, env);
         let ms = |q: f64| {
             stats
                 .latency

@@ -13,7 +13,7 @@ use crate::bag::{Bag, BagError, Topics, find_bags};
 use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::CbamPlacement;
-use crate::nets::sgemm::{KERNEL_VARIABLE, Kernel, Precision};
+use crate::nets::sgemm::{Kernel, Precision};
 use crate::nets::source::Inference;
 use crate::nets::weights::Architecture;
 use crate::nets::weights::WeightsError;
@@ -145,11 +145,11 @@ impl Engine {
         if self.yaw_ensemble == 0 {
             return Err(CliError::Usage("--yaw-ensemble must be at least 1".into()));
         }
-        let name = match &self.kernel {
-            Some(name) => name.clone(),
-            None => std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into()),
-        };
-        let kernel = Kernel::choose(name.trim()).map_err(CliError::Usage)?;
+        let kernel = match &self.kernel {
+            Some(name) => Kernel::choose(name.trim()),
+            None => Kernel::from_env(),
+        }
+        .map_err(CliError::Usage)?;
         Ok(Inference {
             kernel,
             precision: self.precision,
@@ -163,7 +163,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     pub config: TrainConfig,
     /// CBAM placement of the paper's network (Table I ablation): p1, p2, p3 or p4.
-    #[arg(long, default_value = "p4", value_parser = cbam_placement)]
+    #[arg(long, default_value = "p4")]
     pub cbam: CbamPlacement,
     /// Run directory: checkpoints, the training log and the best weights (NETWORK.bpk/.json).
     #[arg(long)]
@@ -171,16 +171,6 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint (same settings; --epochs may grow).
     #[arg(long)]
     pub resume: bool,
-}
-
-fn cbam_placement(name: &str) -> Result<CbamPlacement, String> {
-    match name {
-        "p1" => Ok(CbamPlacement::P1),
-        "p2" => Ok(CbamPlacement::P2),
-        "p3" => Ok(CbamPlacement::P3),
-        "p4" => Ok(CbamPlacement::P4),
-        other => Err(format!("{other}: use p1, p2, p3 or p4")),
-    }
 }
 
 #[derive(Debug, Args)]

@@ -82,6 +82,12 @@ impl Kernel {
         }
     }
 
+    /// The kernel `INERTIAL_ODOMETRY_KERNEL` names, as [`Kernel::choose`] takes it (unset: auto).
+    pub fn from_env() -> Result<Kernel, String> {
+        let name = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());
+        Kernel::choose(name.trim())
+    }
+
     /// Whether `Precision::Auto` multiplies in bf16 on this kernel here.
     pub fn bf16(self) -> bool {
         Precision::Auto.bf16(self)
@@ -104,11 +110,17 @@ impl Kernel {
 
     /// Columns of C per register tile (the portable kernel has none of its own).
     fn nr(self) -> usize {
-        match self {
-            Kernel::Avx512 => 64,
-            Kernel::Avx2 => 16,
-            Kernel::Portable => 0,
+        #[cfg(target_arch = "x86_64")]
+        {
+            use x86::Tile;
+            match self {
+                Kernel::Avx512 => x86::Avx512::NR,
+                Kernel::Avx2 => x86::Avx2::NR,
+                Kernel::Portable => 0,
+            }
         }
+        #[cfg(not(target_arch = "x86_64"))]
+        0
     }
 }
 
@@ -410,6 +422,9 @@ mod x86 {
     use super::{KC, Kernel, MR, Strided, Weights, tile_use};
     use crate::team::Team;
 
+    pub(super) use avx2::Avx2;
+    pub(super) use avx512::Avx512;
+
     /// A kernel's register tile.
     pub(super) trait Tile {
         /// Columns of C per tile.
@@ -694,6 +709,32 @@ mod x86 {
         }
     }
 
+    /// A kernel's entry point: [`columns`] in its tiles, compiled with its instructions.
+    macro_rules! kernel_columns {
+        ($tile:ty, $features:literal) => {
+            /// [`super::columns`] in this kernel's tiles.
+            ///
+            /// # Safety
+            /// As for [`super::product`], on a CPU with this kernel's instructions.
+            #[target_feature(enable = $features)]
+            #[allow(clippy::too_many_arguments)]
+            pub(in super::super) unsafe fn columns(
+                c: Strided,
+                a: Strided,
+                tiles_a: Option<&[f32]>,
+                b: Strided,
+                panels_b: Option<&[u16]>,
+                m: usize,
+                k: usize,
+                n: usize,
+                panels: std::ops::Range<usize>,
+            ) {
+                // SAFETY: the caller's promise, with this kernel.
+                unsafe { super::columns::<$tile>(c, a, tiles_a, b, panels_b, m, k, n, panels) }
+            }
+        };
+    }
+
     mod avx512 {
         use std::arch::x86_64::*;
 
@@ -705,28 +746,12 @@ mod x86 {
 
         pub(in super::super) struct Avx512;
 
-        impl Tile for Avx512 {
-            const NR: usize = NR;
+        kernel_columns!(Avx512, "avx512f");
 
-            #[inline(always)]
-            unsafe fn tile<const HALF: bool>(
-                kc: usize,
-                a: *const f32,
-                b: *const u8,
-                c: *mut f32,
-                view: Strided,
-                mr: usize,
-                nr: usize,
-            ) {
-                // SAFETY: the caller's promise.
-                unsafe { tile::<HALF>(kc, a, b, c, view, mr, nr) }
-            }
-        }
-
-        /// The register tile the f32 and bf16 kernels share: `$steps` steps, each loading B's four vectors
-        /// (`$lanes(step, v)`) and updating every row's four accumulators with its A operand
-        /// (`$broadcast(step, r)`) through `$madd(acc, a, b)`. 24 named accumulators: as an array,
-        /// LLVM spilled part of it to the stack every step.
+        /// The register tile the f32 and bf16 kernels share: `$steps` steps, each loading B's
+        /// four vectors (`$lanes(step, v)`) and updating every row's four accumulators with its A
+        /// operand (`$broadcast(step, r)`) through `$madd(acc, a, b)`. 24 named accumulators: as
+        /// an array, LLVM spilled part of it to the stack every step.
         macro_rules! tile_steps {
             ($steps:expr, $lanes:expr, $broadcast:expr, $madd:expr) => {{
                 let (lanes, broadcast, madd) = ($lanes, $broadcast, $madd);
@@ -767,25 +792,37 @@ mod x86 {
             }};
         }
 
-        /// [`super::columns`] in AVX-512.
-        ///
-        /// # Safety
-        /// As for [`super::product`], on a CPU with AVX-512F.
-        #[target_feature(enable = "avx512f")]
-        #[allow(clippy::too_many_arguments)]
-        pub(in super::super) unsafe fn columns(
-            c: Strided,
-            a: Strided,
-            tiles_a: Option<&[f32]>,
-            b: Strided,
-            panels_b: Option<&[u16]>,
-            m: usize,
-            k: usize,
-            n: usize,
-            panels: std::ops::Range<usize>,
-        ) {
-            // SAFETY: the caller's promise, with this kernel.
-            unsafe { super::columns::<Avx512>(c, a, tiles_a, b, panels_b, m, k, n, panels) }
+        impl Tile for Avx512 {
+            const NR: usize = NR;
+
+            /// One MR x NR tile (see [`Tile::tile`]).
+            #[target_feature(enable = "avx512f")]
+            unsafe fn tile<const HALF: bool>(
+                kc: usize,
+                a: *const f32,
+                b: *const u8,
+                c: *mut f32,
+                view: Strided,
+                mr: usize,
+                nr: usize,
+            ) {
+                // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+                let acc = tile_steps!(
+                    kc,
+                    |kk: usize, v: usize| unsafe {
+                        if HALF {
+                            let row = b.cast::<u16>().add(kk * NR + v * 16);
+                            _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
+                        } else {
+                            _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + v * 16))
+                        }
+                    },
+                    |kk: usize, r: usize| unsafe { _mm512_set1_ps(*a.add(kk * MR + r)) },
+                    |acc, a, b| _mm512_fmadd_ps(a, b, acc)
+                );
+                // SAFETY: the tile's mr x nr corner lies inside C.
+                unsafe { store(acc, c, view, mr, nr) };
+            }
         }
 
         /// [`columns`] in bf16: the packed weights are A's tiles (`Ok`) or B's panels (`Err`); the
@@ -951,35 +988,6 @@ mod x86 {
             unsafe { store(acc, c, view, mr, nr) };
         }
 
-        /// One MR x NR tile (see [`Tile::tile`]).
-        #[target_feature(enable = "avx512f")]
-        unsafe fn tile<const HALF: bool>(
-            kc: usize,
-            a: *const f32,
-            b: *const u8,
-            c: *mut f32,
-            view: Strided,
-            mr: usize,
-            nr: usize,
-        ) {
-            // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
-            let acc = tile_steps!(
-                kc,
-                |kk: usize, v: usize| unsafe {
-                    if HALF {
-                        let row = b.cast::<u16>().add(kk * NR + v * 16);
-                        _mm512_cvtph_ps(_mm256_loadu_si256(row.cast()))
-                    } else {
-                        _mm512_loadu_ps(b.cast::<f32>().add(kk * NR + v * 16))
-                    }
-                },
-                |kk: usize, r: usize| unsafe { _mm512_set1_ps(*a.add(kk * MR + r)) },
-                |acc, a, b| _mm512_fmadd_ps(a, b, acc)
-            );
-            // SAFETY: the tile's mr x nr corner lies inside C.
-            unsafe { store(acc, c, view, mr, nr) };
-        }
-
         /// Adds a tile's accumulators onto C's `mr x nr` corner at `c`.
         ///
         /// # Safety
@@ -1022,10 +1030,14 @@ mod x86 {
 
         pub(in super::super) struct Avx2;
 
+        kernel_columns!(Avx2, "avx2,fma,f16c");
+
         impl Tile for Avx2 {
             const NR: usize = NR;
 
-            #[inline(always)]
+            /// One MR x NR tile (see [`Tile::tile`]): 12 named accumulators, as in the AVX-512
+            /// kernel (an array of them was spilled to the stack).
+            #[target_feature(enable = "avx2,fma,f16c")]
             unsafe fn tile<const HALF: bool>(
                 kc: usize,
                 a: *const f32,
@@ -1035,104 +1047,67 @@ mod x86 {
                 mr: usize,
                 nr: usize,
             ) {
-                // SAFETY: the caller's promise.
-                unsafe { tile::<HALF>(kc, a, b, c, view, mr, nr) }
-            }
-        }
-
-        /// [`super::columns`] in AVX2.
-        ///
-        /// # Safety
-        /// As for [`super::product`], on a CPU with AVX2, FMA and F16C.
-        #[target_feature(enable = "avx2,fma,f16c")]
-        #[allow(clippy::too_many_arguments)]
-        pub(in super::super) unsafe fn columns(
-            c: Strided,
-            a: Strided,
-            tiles_a: Option<&[f32]>,
-            b: Strided,
-            panels_b: Option<&[u16]>,
-            m: usize,
-            k: usize,
-            n: usize,
-            panels: std::ops::Range<usize>,
-        ) {
-            // SAFETY: the caller's promise, with this kernel.
-            unsafe { super::columns::<Avx2>(c, a, tiles_a, b, panels_b, m, k, n, panels) }
-        }
-
-        /// One MR x NR tile (see [`Tile::tile`]): 12 named accumulators, as in the AVX-512
-        /// kernel (an array of them was spilled to the stack).
-        #[target_feature(enable = "avx2,fma,f16c")]
-        unsafe fn tile<const HALF: bool>(
-            kc: usize,
-            a: *const f32,
-            b: *const u8,
-            c: *mut f32,
-            view: Strided,
-            mr: usize,
-            nr: usize,
-        ) {
-            let z = _mm256_setzero_ps();
-            let (mut c00, mut c01, mut c10, mut c11, mut c20, mut c21) = (z, z, z, z, z, z);
-            let (mut c30, mut c31, mut c40, mut c41, mut c50, mut c51) = (z, z, z, z, z, z);
-            for kk in 0..kc {
-                // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
-                let (b0, b1, a) = unsafe {
-                    let (b0, b1) = if HALF {
-                        let row = b.cast::<u16>().add(kk * NR);
-                        (
-                            _mm256_cvtph_ps(_mm_loadu_si128(row.cast())),
-                            _mm256_cvtph_ps(_mm_loadu_si128(row.add(8).cast())),
-                        )
-                    } else {
-                        let row = b.cast::<f32>().add(kk * NR);
-                        (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)))
+                let z = _mm256_setzero_ps();
+                let (mut c00, mut c01, mut c10, mut c11, mut c20, mut c21) = (z, z, z, z, z, z);
+                let (mut c30, mut c31, mut c40, mut c41, mut c50, mut c51) = (z, z, z, z, z, z);
+                for kk in 0..kc {
+                    // SAFETY: the packed panels hold kc steps of NR (b) and MR (a) values.
+                    let (b0, b1, a) = unsafe {
+                        let (b0, b1) = if HALF {
+                            let row = b.cast::<u16>().add(kk * NR);
+                            (
+                                _mm256_cvtph_ps(_mm_loadu_si128(row.cast())),
+                                _mm256_cvtph_ps(_mm_loadu_si128(row.add(8).cast())),
+                            )
+                        } else {
+                            let row = b.cast::<f32>().add(kk * NR);
+                            (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)))
+                        };
+                        (b0, b1, a.add(kk * MR))
                     };
-                    (b0, b1, a.add(kk * MR))
-                };
-                // One row of the tile: A's value for row r against B's two vectors.
-                let row = |r: usize, c: (__m256, __m256)| {
-                    // SAFETY: r < MR values of this step.
-                    let a = _mm256_set1_ps(unsafe { *a.add(r) });
-                    (_mm256_fmadd_ps(a, b0, c.0), _mm256_fmadd_ps(a, b1, c.1))
-                };
-                (c00, c01) = row(0, (c00, c01));
-                (c10, c11) = row(1, (c10, c11));
-                (c20, c21) = row(2, (c20, c21));
-                (c30, c31) = row(3, (c30, c31));
-                (c40, c41) = row(4, (c40, c41));
-                (c50, c51) = row(5, (c50, c51));
-            }
-            let acc = [
-                [c00, c01],
-                [c10, c11],
-                [c20, c21],
-                [c30, c31],
-                [c40, c41],
-                [c50, c51],
-            ];
-            if view.cs == 1 && nr == NR {
-                for (r, acc_r) in acc.iter().enumerate().take(mr) {
-                    for (q, v) in acc_r.iter().enumerate() {
-                        // SAFETY: row r < mr and 16 columns of the tile lie inside C, contiguous.
-                        unsafe {
-                            let p = c.add(r * view.rs + q * 8);
-                            _mm256_storeu_ps(p, _mm256_add_ps(_mm256_loadu_ps(p), *v));
+                    // One row of the tile: A's value for row r against B's two vectors.
+                    let row = |r: usize, c: (__m256, __m256)| {
+                        // SAFETY: r < MR values of this step.
+                        let a = _mm256_set1_ps(unsafe { *a.add(r) });
+                        (_mm256_fmadd_ps(a, b0, c.0), _mm256_fmadd_ps(a, b1, c.1))
+                    };
+                    (c00, c01) = row(0, (c00, c01));
+                    (c10, c11) = row(1, (c10, c11));
+                    (c20, c21) = row(2, (c20, c21));
+                    (c30, c31) = row(3, (c30, c31));
+                    (c40, c41) = row(4, (c40, c41));
+                    (c50, c51) = row(5, (c50, c51));
+                }
+                let acc = [
+                    [c00, c01],
+                    [c10, c11],
+                    [c20, c21],
+                    [c30, c31],
+                    [c40, c41],
+                    [c50, c51],
+                ];
+                if view.cs == 1 && nr == NR {
+                    for (r, acc_r) in acc.iter().enumerate().take(mr) {
+                        for (q, v) in acc_r.iter().enumerate() {
+                            // SAFETY: row r < mr and 16 columns of the tile lie inside C, contiguous.
+                            unsafe {
+                                let p = c.add(r * view.rs + q * 8);
+                                _mm256_storeu_ps(p, _mm256_add_ps(_mm256_loadu_ps(p), *v));
+                            }
                         }
                     }
+                    return;
                 }
-                return;
-            }
-            let mut spill = [[0.0f32; NR]; MR];
-            for (row, acc_r) in spill.iter_mut().zip(&acc) {
-                for (q, v) in acc_r.iter().enumerate() {
-                    // SAFETY: 8 floats fit at q * 8 in a row of NR.
-                    unsafe { _mm256_storeu_ps(row[q * 8..].as_mut_ptr(), *v) };
+                let mut spill = [[0.0f32; NR]; MR];
+                for (row, acc_r) in spill.iter_mut().zip(&acc) {
+                    for (q, v) in acc_r.iter().enumerate() {
+                        // SAFETY: 8 floats fit at q * 8 in a row of NR.
+                        unsafe { _mm256_storeu_ps(row[q * 8..].as_mut_ptr(), *v) };
+                    }
                 }
+                // SAFETY: the tile's mr x nr corner lies inside C.
+                unsafe { add_spilled(&spill, c, view, mr, nr) };
             }
-            // SAFETY: the tile's mr x nr corner lies inside C.
-            unsafe { add_spilled(&spill, c, view, mr, nr) };
         }
     }
 }

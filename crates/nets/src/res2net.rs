@@ -28,6 +28,21 @@ pub enum CbamPlacement {
     P4,
 }
 
+impl std::str::FromStr for CbamPlacement {
+    type Err = String;
+
+    /// `p1` to `p4`, as the command line's `--cbam` names them.
+    fn from_str(name: &str) -> Result<Self, String> {
+        match name {
+            "p1" => Ok(CbamPlacement::P1),
+            "p2" => Ok(CbamPlacement::P2),
+            "p3" => Ok(CbamPlacement::P3),
+            "p4" => Ok(CbamPlacement::P4),
+            other => Err(format!("{other}: use p1, p2, p3 or p4")),
+        }
+    }
+}
+
 impl CbamPlacement {
     /// Index of the layer the CBAM precedes (0-based: P1 precedes Layer1).
     fn before_layer(self) -> usize {
