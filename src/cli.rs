@@ -27,7 +27,7 @@ use crate::ros_args::RosArgs;
 use crate::sim::carry::{CarryMode, UnknownCarryMode};
 use crate::sim::walker::WalkerConfig;
 use crate::sim::{SimConfig, SimError};
-use crate::train::{TrainConfig, TrainError, train};
+use crate::train::{BlendValidation, TrainConfig, TrainError, blend, train};
 use crate::velocity::{Method, UnknownMethod};
 
 #[derive(Debug, Parser)]
@@ -53,6 +53,10 @@ pub enum Command {
     Eval(EvalArgs),
     /// Train a velocity network on bags with ground truth (checkpoints every epoch; resumable).
     Train(TrainArgs),
+    /// Blend two weights files of one network, (1 - t) FROM + t TOWARD, and measure the blend on
+    /// validation bags as `train` does: a fine-tune moved back toward the weights it started
+    /// from (WiSE-FT) keeps more of what those did well.
+    Blend(BlendArgs),
     /// Write a synthetic recording: a pedestrian carrying a phone, its IMU and true pose.
     Simulate(SimulateArgs),
     /// Convert a public dataset's sequence (RoNIN, OxIOD, Indoor Location Competition) into a bag
@@ -171,6 +175,23 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint (same settings; --epochs may grow).
     #[arg(long)]
     pub resume: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BlendArgs {
+    pub from: PathBuf,
+    pub toward: PathBuf,
+    /// Share of the way from FROM to TOWARD, 0-1.
+    #[arg(long)]
+    pub t: f32,
+    #[command(flatten)]
+    pub validation: BlendValidation,
+    /// The blended weights (NAME.bpk, with NAME.json beside it).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 #[derive(Debug, Args)]
@@ -609,6 +630,7 @@ pub fn run(cli: &Cli, ros: &RosArgs) -> Result<(), CliError> {
         Command::Replay(a) => run_replay(a, ros),
         Command::Eval(a) => run_eval(a, ros),
         Command::Train(a) => run_train(a),
+        Command::Blend(a) => run_blend(a),
         Command::Simulate(a) => run_simulate(a),
         Command::Import(a) => run_import(a),
     }
@@ -659,6 +681,27 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     })
     .map_err(|e| CliError::Usage(format!("cannot install the signal handler: {e}")))?;
     node::run(&params, ros, env, stopped)?;
+    Ok(())
+}
+
+pub fn run_blend(args: &BlendArgs) -> Result<(), CliError> {
+    if args.out.exists() && !args.overwrite {
+        return Err(CliError::Usage(format!(
+            "{} exists (pass --overwrite to replace it)",
+            args.out.display()
+        )));
+    }
+    let mut log = |line: &str| eprintln!("{line}");
+    let line = blend(
+        &args.from,
+        &args.toward,
+        args.t,
+        &args.validation,
+        &args.out,
+        &mut log,
+    )?;
+    println!("{line}");
+    eprintln!("wrote {}", args.out.display());
     Ok(())
 }
 

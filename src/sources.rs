@@ -30,6 +30,8 @@ pub fn build(
         Method::Pdr => Ok(Box::new(Pdr::new(pdr.clone(), rate_hz))),
         Method::RoninResnet => network(&weights.ronin_resnet),
         Method::Res2netCbam => network(&weights.res2net_cbam),
+        Method::RoninLstm => network(&weights.ronin_lstm),
+        Method::RoninTcn => network(&weights.ronin_tcn),
     }
 }
 
@@ -39,6 +41,8 @@ pub fn build(
 pub struct WeightsPaths {
     pub ronin_resnet: PathBuf,
     pub res2net_cbam: PathBuf,
+    pub ronin_lstm: PathBuf,
+    pub ronin_tcn: PathBuf,
 }
 
 impl Default for WeightsPaths {
@@ -46,6 +50,8 @@ impl Default for WeightsPaths {
         WeightsPaths {
             ronin_resnet: "models/ronin-resnet.bpk".into(),
             res2net_cbam: "models/res2net-cbam.bpk".into(),
+            ronin_lstm: "models/ronin-lstm.bpk".into(),
+            ronin_tcn: "models/ronin-tcn.bpk".into(),
         }
     }
 }

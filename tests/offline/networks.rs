@@ -338,3 +338,101 @@ fn the_yaw_ensemble_is_equivariant_where_a_single_pass_is_not() {
     assert!(ensemble < 1e-4, "ensemble off by {ensemble} m/s");
     assert!(single > 1e-3, "single pass off by only {single} m/s");
 }
+
+/// RoNIN's sequence networks run through replay like the others, and `blend` mixes two weights
+/// files into one that carries its measured error (small layouts: the behaviour, not the size).
+#[test]
+fn sequence_networks_replay_and_blend() {
+    use inertial_odometry::nets::{RoninLstmConfig, RoninTcnConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let save = |arch: Architecture, name: &str, seed: u64| {
+        let device = inference_device();
+        device.seed(seed);
+        let net = arch.init(&device);
+        let info = WeightsInfo {
+            architecture: arch,
+            training: serde_json::Value::Null,
+            velocity_error: None,
+        };
+        let path = dir.path().join(name);
+        weights::save(&net, &info, &path).unwrap();
+        path
+    };
+    let lstm = || Architecture::RoninLstm(RoninLstmConfig::new().with_hidden(8).with_layers(1));
+    let (a, b) = (save(lstm(), "a.bpk", 1), save(lstm(), "b.bpk", 2));
+    let tcn = save(
+        Architecture::RoninTcn(RoninTcnConfig::new().with_channels(vec![8, 4])),
+        "tcn.bpk",
+        3,
+    );
+    let mixed = dir.path().join("mixed.bpk");
+    let demo = common::demo();
+    let demo = demo.to_str().unwrap();
+    let blend = |extra: &[&str]| {
+        let mut args = vec![
+            "blend",
+            a.to_str().unwrap(),
+            b.to_str().unwrap(),
+            "--t",
+            "0.5",
+            "--val-dir",
+            demo,
+            "--out",
+            mixed.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        common::run(&args)
+    };
+    let o = blend(&[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("t 0.5: val loss"));
+    let info = weights::load_info(&mixed).unwrap();
+    let error = info
+        .velocity_error
+        .expect("measured on the demo's dense track");
+    assert!(error.windows > 0 && error.rmse > 0.0, "{error:?}");
+    assert_eq!(info.training["interpolated"]["t"], serde_json::json!(0.5));
+    let again = blend(&[]);
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("--overwrite"),
+        "an existing output is kept"
+    );
+    let wrong = common::run(&[
+        "blend",
+        a.to_str().unwrap(),
+        tcn.to_str().unwrap(),
+        "--t",
+        "0.5",
+        "--out",
+        dir.path().join("x.bpk").to_str().unwrap(),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&wrong.stderr)
+            .contains("the weights are for ronin-tcn, not ronin-lstm"),
+        "{}",
+        String::from_utf8_lossy(&wrong.stderr)
+    );
+
+    let params = dir.path().join("params.yaml");
+    std::fs::write(
+        &params,
+        format!(
+            "inertial_odometry:\n  ros__parameters:\n    output: {{velocity_std: 0.5}}\n    weights:\n      ronin_lstm: {}\n      ronin_tcn: {}\n",
+            mixed.display(),
+            tcn.display()
+        ),
+    )
+    .unwrap();
+    for method in ["ronin-lstm", "ronin-tcn"] {
+        let o = common::run_ok(&[
+            "replay",
+            demo,
+            "--method",
+            method,
+            "--params",
+            params.to_str().unwrap(),
+        ]);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(text.contains(method) && text.contains("ATE"), "{text}");
+    }
+}

@@ -80,14 +80,20 @@ pub enum Method {
     RoninResnet,
     /// The paper's network: Res2Net bottlenecks and CBAM on a 1-D ResNet50.
     Res2netCbam,
+    /// RoNIN's bilinear-input 3-layer LSTM.
+    RoninLstm,
+    /// RoNIN's temporal convolutional network.
+    RoninTcn,
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 6] = [
         Method::Zero,
         Method::Pdr,
         Method::RoninResnet,
         Method::Res2netCbam,
+        Method::RoninLstm,
+        Method::RoninTcn,
     ];
 
     pub fn name(self) -> &'static str {
@@ -96,6 +102,8 @@ impl Method {
             Method::Pdr => "pdr",
             Method::RoninResnet => "ronin-resnet",
             Method::Res2netCbam => "res2net-cbam",
+            Method::RoninLstm => "ronin-lstm",
+            Method::RoninTcn => "ronin-tcn",
         }
     }
 }
@@ -107,7 +115,7 @@ impl fmt::Display for Method {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("unknown method `{0}` (known: zero, pdr, ronin-resnet, res2net-cbam)")]
+#[error("unknown method `{0}` (known: {known})", known = Method::ALL.map(Method::name).join(", "))]
 pub struct UnknownMethod(pub String);
 
 impl TryFrom<String> for Method {

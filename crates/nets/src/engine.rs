@@ -561,13 +561,15 @@ impl FastRoninResNet {
     }
 }
 
-/// Either network, compiled from its folded burn module. (One lives per source, so the
-/// variants' size difference costs nothing worth a box.)
+/// A network compiled from its folded burn module, or the burn module itself for the sequence
+/// networks, which the engine has no layout for. (One lives per source, so the variants' size
+/// difference costs nothing worth a box.)
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum FastNet {
     RoninResNet(FastRoninResNet),
     Res2NetCbam(FastRes2NetCbam),
+    Burn(super::VelocityNet),
 }
 
 impl FastNet {
@@ -579,7 +581,7 @@ impl FastNet {
     /// products instead.
     pub fn forward(&self, x: &Act) -> Vec<f32> {
         let threads = rayon::current_num_threads();
-        if threads < 2 || x.batch < 2 * threads {
+        if threads < 2 || x.batch < 2 * threads || matches!(self, FastNet::Burn(_)) {
             return self.run(x, &mut Cx::new(true));
         }
         let per = x.batch.div_ceil(threads);
@@ -604,8 +606,20 @@ impl FastNet {
         match self {
             FastNet::RoninResNet(n) => n.forward(x, cx),
             FastNet::Res2NetCbam(n) => n.forward(x, cx),
+            FastNet::Burn(n) => burn_forward(n, x),
         }
     }
+}
+
+/// `[channels][batch][time]` -> burn's `[batch, channels, time]`, forward, flattened.
+fn burn_forward(net: &super::VelocityNet, x: &Act) -> Vec<f32> {
+    let device = super::inference_device();
+    let input = Tensor::<3>::from_data(
+        burn::tensor::TensorData::new(x.data.clone(), [x.channels, x.batch, x.len]),
+        &device,
+    )
+    .swap_dims(0, 1);
+    tensor_data(net.forward(input))
 }
 
 /// Working state of one forward pass: the im2col buffer, and whether its matrix products may
@@ -634,6 +648,7 @@ impl FastNet {
             super::VelocityNet::Res2NetCbam(n) => {
                 FastNet::Res2NetCbam(FastRes2NetCbam::new(n, options))
             }
+            other => FastNet::Burn(other.clone()),
         }
     }
 }

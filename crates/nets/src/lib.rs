@@ -7,17 +7,21 @@ pub mod blocks;
 pub mod cbam;
 pub mod dataset;
 pub mod engine;
+pub mod lstm;
 pub mod res2net;
 pub mod resnet;
 pub mod source;
+pub mod tcn;
 pub mod train;
 pub mod weights;
 
 use burn::prelude::*;
 pub use inertial_odometry_kernel::sgemm;
 
+pub use lstm::{RoninLstm, RoninLstmConfig};
 pub use res2net::{CbamPlacement, Res2NetCbam, Res2NetCbamConfig};
 pub use resnet::{RoninResNet, RoninResNetConfig};
+pub use tcn::{RoninTcn, RoninTcnConfig};
 
 /// The CPU device inference runs on: burn-flex (im2col + gemm), chosen by benchmark over
 /// burn-ndarray (see docs/performance.md). The one place to change the backend.
@@ -30,13 +34,15 @@ pub fn training_device() -> Device {
     inference_device().autodiff()
 }
 
-/// Either network, so the pipeline, training and weights handle them alike. (One lives per
+/// Every network, so the pipeline, training and weights handle them alike. (One lives per
 /// source, so the variants' size difference costs nothing worth a box.)
 #[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum VelocityNet {
     RoninResNet(RoninResNet),
     Res2NetCbam(Res2NetCbam),
+    RoninLstm(RoninLstm),
+    RoninTcn(RoninTcn),
 }
 
 impl VelocityNet {
@@ -45,15 +51,18 @@ impl VelocityNet {
         match self {
             VelocityNet::RoninResNet(m) => m.forward(x),
             VelocityNet::Res2NetCbam(m) => m.forward(x),
+            VelocityNet::RoninLstm(m) => m.forward(x),
+            VelocityNet::RoninTcn(m) => m.forward(x),
         }
     }
 
     /// The inference form: BatchNorm folded into the convolutions (dropout is a no-op off the
-    /// training device).
+    /// training device; the sequence networks have no BatchNorm).
     pub fn fold(self) -> Self {
         match self {
             VelocityNet::RoninResNet(m) => VelocityNet::RoninResNet(m.fold()),
             VelocityNet::Res2NetCbam(m) => VelocityNet::Res2NetCbam(m.fold()),
+            other @ (VelocityNet::RoninLstm(_) | VelocityNet::RoninTcn(_)) => other,
         }
     }
 }
@@ -72,6 +81,10 @@ mod tests {
         assert_eq!(trainable_params(&ronin), 4_634_882);
         let paper = Res2NetCbamConfig::new().init(&device);
         assert_eq!(trainable_params(&paper), 20_570_578);
+        let lstm = RoninLstmConfig::new().init(&device);
+        assert_eq!(trainable_params(&lstm), 216_620);
+        let tcn = RoninTcnConfig::new().init(&device);
+        assert_eq!(trainable_params(&tcn), 540_488);
     }
 
     #[test]
@@ -80,6 +93,20 @@ mod tests {
         let x = Tensor::<3>::random([3, 6, 200], Distribution::Normal(0.0, 1.0), &device);
         let ronin = RoninResNetConfig::new().init(&device);
         assert_eq!(ronin.forward(x.clone()).dims(), [3, 2]);
+        assert_eq!(
+            RoninLstmConfig::new()
+                .init(&device)
+                .forward(x.clone())
+                .dims(),
+            [3, 2]
+        );
+        assert_eq!(
+            RoninTcnConfig::new()
+                .init(&device)
+                .forward(x.clone())
+                .dims(),
+            [3, 2]
+        );
         for placement in [
             CbamPlacement::P1,
             CbamPlacement::P2,

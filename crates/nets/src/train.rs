@@ -24,7 +24,10 @@ use crate::dataset::{Augment, Leg, Sequence, Spin, WindowRef};
 use crate::engine::{Act, FastNet};
 use crate::sgemm::Options;
 use crate::weights::{self, Architecture, VelocityError, WeightsError, WeightsInfo};
-use crate::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet, training_device};
+use crate::{
+    Res2NetCbamConfig, RoninLstmConfig, RoninResNetConfig, RoninTcnConfig, VelocityNet,
+    training_device,
+};
 use inertial_odometry_core::bag::{BagError, Topics, find_bags};
 use inertial_odometry_core::eval::{EvalConfig, Score, evaluate, score_run};
 use inertial_odometry_core::imu::GRAVITY;
@@ -35,7 +38,7 @@ use inertial_odometry_core::rng::Rng;
 /// them (a resumed run must match it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct TrainConfig {
-    /// ronin-resnet or res2net-cbam (placed as --cbam says).
+    /// ronin-resnet, res2net-cbam (placed as --cbam says), ronin-lstm or ronin-tcn.
     #[arg(long = "network", value_parser = network)]
     pub architecture: Architecture,
     #[arg(long, default_value = "../shared/data/tyrex/train")]
@@ -140,7 +143,11 @@ fn network(name: &str) -> Result<Architecture, String> {
     match name {
         "ronin-resnet" => Ok(Architecture::RoninResnet(RoninResNetConfig::new())),
         "res2net-cbam" => Ok(Architecture::Res2netCbam(Res2NetCbamConfig::new())),
-        other => Err(format!("{other}: use ronin-resnet or res2net-cbam")),
+        "ronin-lstm" => Ok(Architecture::RoninLstm(RoninLstmConfig::new())),
+        "ronin-tcn" => Ok(Architecture::RoninTcn(RoninTcnConfig::new())),
+        other => Err(format!(
+            "{other}: use ronin-resnet, res2net-cbam, ronin-lstm or ronin-tcn"
+        )),
     }
 }
 
@@ -308,6 +315,28 @@ fn load_sequences(
         return Err(TrainError::NoData(dir.to_path_buf()));
     }
     Ok(out)
+}
+
+/// The validation bags of `dirs` and the start of every `stride`-th window of each.
+fn load_validation(
+    dirs: &[&Path],
+    pipeline: &PipelineConfig,
+    stride: usize,
+    log: &mut dyn FnMut(&str),
+) -> Result<(Vec<Sequence>, Vec<Vec<usize>>), TrainError> {
+    let mut sequences = Vec::new();
+    for dir in dirs {
+        sequences.extend(load_sequences(dir, pipeline, log)?);
+    }
+    let windows = sequences
+        .iter()
+        .map(|s| {
+            (0..s.samples.len().saturating_sub(pipeline.window - 1))
+                .step_by(stride.max(1))
+                .collect()
+        })
+        .collect();
+    Ok((sequences, windows))
 }
 
 /// Windows as `[batch, 6, window]` inputs and `[batch, 2]` targets.
@@ -593,16 +622,17 @@ fn validate(
     net: &VelocityNet,
     sequences: &[Sequence],
     windows: &[Vec<usize>],
-    config: &TrainConfig,
+    pipeline: &PipelineConfig,
+    leg_weight: f64,
 ) -> Validation {
     let net = FastNet::new(&net.valid().fold(), Options::default());
-    let predictions = predict(&net, sequences, windows, &config.pipeline);
+    let predictions = predict(&net, sequences, windows, pipeline);
     let leg_windows: Vec<Vec<usize>> = sequences
         .iter()
         .map(|s| s.legs.iter().flat_map(|l| l.starts.clone()).collect())
         .collect();
-    let leg_predictions = predict(&net, sequences, &leg_windows, &config.pipeline);
-    let p = &config.pipeline;
+    let leg_predictions = predict(&net, sequences, &leg_windows, pipeline);
+    let p = pipeline;
     let period = (1e9 / p.rate_hz).round() as i64;
     let (mut sq, mut sx, mut sy, mut n) = (0.0, 0.0, 0.0, 0usize);
     let (mut ate, mut vel, mut dense_bags) = (0.0, 0.0, 0usize);
@@ -651,6 +681,7 @@ fn validate(
         dense_bags += 1;
     }
     let k = dense_bags.max(1) as f64;
+    let windows = n;
     let n = n.max(1) as f64;
     let waypoints = (legs > 0).then(|| {
         ratios.sort_by(f64::total_cmp);
@@ -662,14 +693,14 @@ fn validate(
     });
     Validation {
         // MSE over both components, as the training loss.
-        loss: sq / (2.0 * n) + waypoints.map_or(0.0, |w| config.leg_weight * w.leg_loss),
+        loss: sq / (2.0 * n) + waypoints.map_or(0.0, |w| leg_weight * w.leg_loss),
         ate: ate / k,
         vel_rmse: vel / k,
         error: VelocityError {
             rmse: (sq / n).sqrt(),
             std_x: (sx / n).sqrt(),
             std_y: (sy / n).sqrt(),
-            windows: n as usize,
+            windows,
         },
         waypoints,
     }
@@ -744,13 +775,14 @@ pub fn train(
         (net, AdamConfig::new().init(), state)
     };
     let mut train_seqs = load_sequences(&config.train_dir, &config.pipeline, log)?;
-    let mut val_seqs = load_sequences(&config.val_dir, &config.pipeline, log)?;
     if let Some(dir) = &config.waypoint_train_dir {
         train_seqs.extend(load_sequences(dir, &config.pipeline, log)?);
     }
-    if let Some(dir) = &config.waypoint_val_dir {
-        val_seqs.extend(load_sequences(dir, &config.pipeline, log)?);
-    }
+    let val_dirs: Vec<&Path> = std::iter::once(config.val_dir.as_path())
+        .chain(config.waypoint_val_dir.as_deref())
+        .collect();
+    let (val_seqs, val_windows) =
+        load_validation(&val_dirs, &config.pipeline, config.val_stride, log)?;
     let period = (1e9 / config.pipeline.rate_hz).round() as i64;
     let train_windows: Vec<WindowRef> = train_seqs
         .iter()
@@ -759,14 +791,6 @@ pub fn train(
             s.window_starts(config.pipeline.window, config.stride, period)
                 .into_iter()
                 .map(move |start| WindowRef { sequence: i, start })
-        })
-        .collect();
-    let val_windows: Vec<Vec<usize>> = val_seqs
-        .iter()
-        .map(|s| {
-            (0..s.samples.len().saturating_sub(config.pipeline.window - 1))
-                .step_by(config.val_stride)
-                .collect()
         })
         .collect();
     log(&format!(
@@ -821,7 +845,13 @@ pub fn train(
             state.batch += 1;
             progress(state.batch, batches);
         }
-        let v = validate(&net, &val_seqs, &val_windows, config);
+        let v = validate(
+            &net,
+            &val_seqs,
+            &val_windows,
+            &config.pipeline,
+            config.leg_weight,
+        );
         state.seconds += started.elapsed().as_secs_f64();
         let entry = EpochLog {
             epoch: state.epoch,
@@ -869,6 +899,74 @@ pub fn train(
         save_checkpoint(&files, &net, &optim, &state)?;
     }
     Ok(state)
+}
+
+/// Where `blend` measures its result: validation bags, as `train` validates on them.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BlendValidation {
+    /// Dense and waypoint validation bags (repeatable).
+    #[arg(long = "val-dir", default_values = ["../shared/data/tyrex/val"])]
+    pub dirs: Vec<PathBuf>,
+    /// Samples between validation windows, as `train --val-stride`.
+    #[arg(long = "val-stride", default_value_t = 20)]
+    pub stride: usize,
+    /// Weight of the leg loss in the validation loss, as `train --leg-weight`.
+    #[arg(long, default_value_t = 1.0, value_parser = non_negative)]
+    pub leg_weight: f64,
+}
+
+/// Writes `(1 - t) from + t toward` ([`weights::interpolate`]) to `out`, with the velocity error
+/// the twist covariance needs measured on the validation bags as `train` measures it. Returns a
+/// line of the validation figures.
+pub fn blend(
+    from: &Path,
+    toward: &Path,
+    t: f32,
+    validation: &BlendValidation,
+    out: &Path,
+    log: &mut dyn FnMut(&str),
+) -> Result<String, TrainError> {
+    if !(0.0..=1.0).contains(&t) {
+        return Err(TrainError::Config(format!("t = {t}: must lie in 0-1")));
+    }
+    let expected = weights::load_info(from)?.architecture.name();
+    let (net, mut info) = weights::interpolate((from, expected), toward, t)?;
+    let pipeline = PipelineConfig::default();
+    let dirs: Vec<&Path> = validation.dirs.iter().map(PathBuf::as_path).collect();
+    let (sequences, windows) = load_validation(&dirs, &pipeline, validation.stride, log)?;
+    let v = validate(&net, &sequences, &windows, &pipeline, validation.leg_weight);
+    if v.error.windows == 0 {
+        return Err(TrainError::Config(
+            "no validation window with dense ground truth: the velocity error the twist \
+             covariance is made from needs a --val-dir of dense bags"
+                .into(),
+        ));
+    }
+    let waypoints = v.waypoints.map_or(String::new(), |w| {
+        format!(
+            ", waypoint leg loss {:.4} ATE {:.3} m distance ratio {:.3}",
+            w.leg_loss, w.ate, w.distance_ratio
+        )
+    });
+    let line = format!(
+        "t {t}: val loss {:.4}, dense ATE {:.3} m, vel RMSE {:.3} m/s{waypoints}",
+        v.loss, v.ate, v.vel_rmse
+    );
+    if let Some(training) = info.training.as_object_mut() {
+        training.insert(
+            "validation".into(),
+            serde_json::json!({
+                "dirs": validation.dirs,
+                "val_loss": v.loss,
+                "val_ate_mean_m": v.ate,
+                "val_vel_rmse_mean": v.vel_rmse,
+                "val_waypoints": v.waypoints,
+            }),
+        );
+    }
+    info.velocity_error = Some(v.error);
+    weights::save(&net, &info, out)?;
+    Ok(line)
 }
 
 /// A network of `architecture` with the tensors of `path` (a checkpoint or weights file, cast to

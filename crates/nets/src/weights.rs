@@ -3,13 +3,13 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::module::{ModuleMapper, Param};
+use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::prelude::*;
 use burn::store::{DTypePolicy, ModuleRecord};
 use burn::tensor::DType;
 use serde::{Deserialize, Serialize};
 
-use super::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet};
+use super::{Res2NetCbamConfig, RoninLstmConfig, RoninResNetConfig, RoninTcnConfig, VelocityNet};
 
 /// The architecture a weights file was trained for.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -17,6 +17,8 @@ use super::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet};
 pub enum Architecture {
     RoninResnet(RoninResNetConfig),
     Res2netCbam(Res2NetCbamConfig),
+    RoninLstm(RoninLstmConfig),
+    RoninTcn(RoninTcnConfig),
 }
 
 /// Configs compare by their serialised form (burn's `Config` derives no `PartialEq`).
@@ -31,6 +33,8 @@ impl Architecture {
         match self {
             Architecture::RoninResnet(_) => "ronin-resnet",
             Architecture::Res2netCbam(_) => "res2net-cbam",
+            Architecture::RoninLstm(_) => "ronin-lstm",
+            Architecture::RoninTcn(_) => "ronin-tcn",
         }
     }
 
@@ -38,6 +42,8 @@ impl Architecture {
         match self {
             Architecture::RoninResnet(c) => VelocityNet::RoninResNet(c.init(device)),
             Architecture::Res2netCbam(c) => VelocityNet::Res2NetCbam(c.init(device)),
+            Architecture::RoninLstm(c) => VelocityNet::RoninLstm(c.init(device)),
+            Architecture::RoninTcn(c) => VelocityNet::RoninTcn(c.init(device)),
         }
     }
 }
@@ -165,4 +171,151 @@ pub fn load_trainable(
         ));
     }
     Ok(net.train().map(&mut Trainable))
+}
+
+/// Every float tensor of a network, running statistics included, flattened in visiting order.
+struct Flatten(Vec<Tensor<1>>);
+
+impl ModuleVisitor for Flatten {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.val().reshape([-1]));
+    }
+}
+
+/// Moves each tensor the share `t` of the way toward the same tensor of another network.
+struct Blend {
+    toward: std::vec::IntoIter<Tensor<1>>,
+    t: f32,
+    mismatched: usize,
+}
+
+impl ModuleMapper for Blend {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let t = self.t;
+        match self.toward.next() {
+            Some(b) if b.shape().num_elements() == param.shape().num_elements() => param.map(|a| {
+                let shape = a.shape();
+                a * (1.0 - t) + b.reshape(shape) * t
+            }),
+            _ => {
+                self.mismatched += 1;
+                param
+            }
+        }
+    }
+}
+
+/// `(1 - t) a + t b`, tensor by tensor, for two weights files of one architecture: a fine-tune
+/// blended back toward the weights it started from keeps more of what they did well (WiSE-FT,
+/// Wortsman et al., CVPR 2022). Batch-norm running statistics are blended the same way.
+pub fn interpolate(
+    a: (&Path, &str),
+    b: &Path,
+    t: f32,
+) -> Result<(VelocityNet, WeightsInfo), WeightsError> {
+    let (a_path, expected) = a;
+    let device = super::inference_device();
+    let (net_a, info_a) = load(a_path, expected, &device)?;
+    let (net_b, info_b) = load(b, expected, &device)?;
+    if info_a.architecture != info_b.architecture {
+        return Err(invalid(
+            b,
+            format!(
+                "a {expected} of another configuration than {}",
+                a_path.display()
+            ),
+        ));
+    }
+    let mut flat = Flatten(Vec::new());
+    net_b.visit(&mut flat);
+    let count = flat.0.len();
+    let mut blend = Blend {
+        toward: flat.0.into_iter(),
+        t,
+        mismatched: 0,
+    };
+    let net = net_a.map(&mut blend);
+    if blend.mismatched > 0 || blend.toward.next().is_some() {
+        return Err(invalid(
+            b,
+            format!(
+                "its {count} tensors do not pair with those of {}",
+                a_path.display()
+            ),
+        ));
+    }
+    let info = WeightsInfo {
+        architecture: info_a.architecture,
+        training: serde_json::json!({
+            "interpolated": { "from": a_path, "toward": b, "t": t },
+            "from": info_a.training,
+            "toward": info_b.training,
+        }),
+        velocity_error: None,
+    };
+    Ok((net, info))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::RoninTcnConfig;
+
+    fn saved(dir: &Path, name: &str, config: &RoninTcnConfig, seed: u64) -> PathBuf {
+        let device = crate::inference_device();
+        device.seed(seed);
+        let architecture = Architecture::RoninTcn(config.clone());
+        let net = architecture.init(&device);
+        let info = WeightsInfo {
+            architecture,
+            training: serde_json::json!({ "seed": seed }),
+            velocity_error: None,
+        };
+        let path = dir.join(name);
+        save(&net, &info, &path).unwrap();
+        path
+    }
+
+    fn flat(net: &VelocityNet) -> Vec<f32> {
+        let mut f = Flatten(Vec::new());
+        net.visit(&mut f);
+        f.0.into_iter()
+            .flat_map(|t| t.into_data().try_to_vec::<f32>().unwrap())
+            .collect()
+    }
+
+    /// Each stored (f16) tensor moves the asked share of the way; t = 0 and 1 give back the ends.
+    #[test]
+    fn interpolation_moves_every_tensor_the_asked_share() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = RoninTcnConfig::new().with_channels(vec![4, 3]);
+        let a = saved(dir.path(), "a.bpk", &config, 1);
+        let b = saved(dir.path(), "b.bpk", &config, 2);
+        let device = crate::inference_device();
+        let (fa, fb) = (
+            flat(&load(&a, "ronin-tcn", &device).unwrap().0),
+            flat(&load(&b, "ronin-tcn", &device).unwrap().0),
+        );
+        for t in [0.0f32, 0.25, 1.0] {
+            let (net, info) = interpolate((&a, "ronin-tcn"), &b, t).unwrap();
+            assert_eq!(info.training["interpolated"]["t"], serde_json::json!(t));
+            for ((m, x), y) in flat(&net).iter().zip(&fa).zip(&fb) {
+                let want = (1.0 - t) * x + t * y;
+                assert!(
+                    (m - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                    "{m} vs {want} at t {t}"
+                );
+            }
+        }
+        let other = saved(
+            dir.path(),
+            "c.bpk",
+            &config.clone().with_channels(vec![5, 3]),
+            3,
+        );
+        let err = interpolate((&a, "ronin-tcn"), &other, 0.5)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("another configuration"), "{err}");
+    }
 }
