@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use inertial_odometry::bag::Bag;
 use inertial_odometry::msgs::{self, RosMessage};
-use inertial_odometry::nets::sgemm::Kernel;
+use inertial_odometry::nets::source::Runner;
 use inertial_odometry::node::environment::{DiscoveryRange, Environment};
 use inertial_odometry::node::{self, NodeStats};
 use inertial_odometry::params::Params;
@@ -45,7 +45,7 @@ fn imu_messages(seconds: f64) -> Vec<(i64, msgs::Imu)> {
 
 fn measure(
     method: &str,
-    kernel: Kernel,
+    kernel: Runner,
     messages: &[(i64, msgs::Imu)],
     env: Environment,
 ) -> NodeStats {
@@ -128,7 +128,7 @@ fn main() {
         range: DiscoveryRange::Localhost,
     };
     let messages = imu_messages(seconds);
-    let kernel = Kernel::from_env().expect("a kernel this CPU has");
+    let kernel = Runner::from_env().expect("a kernel this CPU has");
     println!(
         "node latency, IMU taken -> odometry published; {} IMU messages ({seconds} s of {BAG}) at \
          the recorded rate, loopback domain {domain}, {} threads, kernel {}",

@@ -13,8 +13,8 @@ use crate::bag::{Bag, BagError, Topics, find_bags};
 use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::CbamPlacement;
-use crate::nets::sgemm::{Kernel, Precision};
-use crate::nets::source::Inference;
+use crate::nets::sgemm::Precision;
+use crate::nets::source::{Inference, Runner};
 use crate::nets::weights::Architecture;
 use crate::nets::weights::WeightsError;
 use crate::node::environment::Environment;
@@ -131,7 +131,7 @@ pub struct RunArgs {
 #[derive(Debug, Args)]
 pub struct Engine {
     /// The matrix kernel: auto (the fastest this CPU has), avx512, avx2 or portable (the gemm
-    /// crate). Also INERTIAL_ODOMETRY_KERNEL.
+    /// crate); or burn, burn's own modules (the reference). Also INERTIAL_ODOMETRY_KERNEL.
     #[arg(long)]
     pub kernel: Option<String>,
     /// What the networks multiply in: auto (bf16 products, f32 sums, where the CPU has
@@ -150,8 +150,8 @@ impl Engine {
             return Err(CliError::Usage("--yaw-ensemble must be at least 1".into()));
         }
         let kernel = match &self.kernel {
-            Some(name) => Kernel::choose(name.trim()),
-            None => Kernel::from_env(),
+            Some(name) => Runner::choose(name.trim()),
+            None => Runner::from_env(),
         }
         .map_err(CliError::Usage)?;
         Ok(Inference {
@@ -183,7 +183,7 @@ pub struct BlendArgs {
     pub toward: PathBuf,
     /// Share of the way from FROM to TOWARD, 0-1.
     #[arg(long)]
-    pub t: f32,
+    pub t: f64,
     #[command(flatten)]
     pub validation: BlendValidation,
     /// The blended weights (NAME.bpk, with NAME.json beside it).

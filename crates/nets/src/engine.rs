@@ -661,6 +661,7 @@ mod tests {
     };
     use super::*;
     use crate::sgemm::Precision;
+    use crate::source::Runner;
     use crate::weights::Cast;
     use burn::tensor::{DType, Distribution};
 
@@ -700,16 +701,23 @@ mod tests {
             .map(|v| v.abs())
             .fold(0.0f32, f32::max)
             .max(1e-3);
-        for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
-            let options = Options {
-                kernel,
-                precision: Precision::F32,
+        for runner in Runner::available() {
+            let fast = match runner {
+                Runner::Engine(kernel) => FastNet::new(
+                    net,
+                    Options {
+                        kernel,
+                        precision: Precision::F32,
+                    },
+                ),
+                // The burn runner's own layout conversion, `[6][batch][time]` in and out.
+                Runner::Burn => FastNet::Burn(net.clone()),
             };
-            let got = FastNet::new(net, options).forward(&act);
+            let got = fast.forward(&act);
             for (g, w) in got.iter().zip(&want) {
                 assert!(
                     (g - w).abs() <= 1e-4 * scale,
-                    "engine ({kernel}) {g} vs burn {w} (scale {scale})"
+                    "engine ({runner}) {g} vs burn {w} (scale {scale})"
                 );
             }
             assert_eq!(got.len(), want.len());

@@ -921,7 +921,7 @@ pub struct BlendValidation {
 pub fn blend(
     from: &Path,
     toward: &Path,
-    t: f32,
+    t: f64,
     validation: &BlendValidation,
     out: &Path,
     log: &mut dyn FnMut(&str),

@@ -173,6 +173,15 @@ pub fn load_trainable(
     Ok(net.train().map(&mut Trainable))
 }
 
+/// The first 12 hex digits of a file's SHA-256, as docs/experiments.md names weights: a path
+/// alone stops naming the parent once a blend replaces it.
+fn sha256_prefix(path: &Path) -> Result<String, WeightsError> {
+    use sha2::{Digest, Sha256};
+    let bytes = std::fs::read(path).map_err(|e| invalid(path, e))?;
+    let digest = Sha256::digest(&bytes);
+    Ok(digest.iter().take(6).map(|b| format!("{b:02x}")).collect())
+}
+
 /// Every float tensor of a network, running statistics included, flattened in visiting order.
 struct Flatten(Vec<Tensor<1>>);
 
@@ -211,7 +220,7 @@ impl ModuleMapper for Blend {
 pub fn interpolate(
     a: (&Path, &str),
     b: &Path,
-    t: f32,
+    t: f64,
 ) -> Result<(VelocityNet, WeightsInfo), WeightsError> {
     let (a_path, expected) = a;
     let device = super::inference_device();
@@ -231,7 +240,7 @@ pub fn interpolate(
     let count = flat.0.len();
     let mut blend = Blend {
         toward: flat.0.into_iter(),
-        t,
+        t: t as f32,
         mismatched: 0,
     };
     let net = net_a.map(&mut blend);
@@ -247,7 +256,13 @@ pub fn interpolate(
     let info = WeightsInfo {
         architecture: info_a.architecture,
         training: serde_json::json!({
-            "interpolated": { "from": a_path, "toward": b, "t": t },
+            "interpolated": {
+                "from": a_path,
+                "from_sha256": sha256_prefix(a_path)?,
+                "toward": b,
+                "toward_sha256": sha256_prefix(b)?,
+                "t": t,
+            },
             "from": info_a.training,
             "toward": info_b.training,
         }),
@@ -297,8 +312,12 @@ mod tests {
             flat(&load(&b, "ronin-tcn", &device).unwrap().0),
         );
         for t in [0.0f32, 0.25, 1.0] {
-            let (net, info) = interpolate((&a, "ronin-tcn"), &b, t).unwrap();
-            assert_eq!(info.training["interpolated"]["t"], serde_json::json!(t));
+            let recorded = f64::from(t);
+            let (net, info) = interpolate((&a, "ronin-tcn"), &b, recorded).unwrap();
+            assert_eq!(
+                info.training["interpolated"]["t"],
+                serde_json::json!(recorded)
+            );
             for ((m, x), y) in flat(&net).iter().zip(&fa).zip(&fb) {
                 let want = (1.0 - t) * x + t * y;
                 assert!(
