@@ -7,12 +7,17 @@ use yaml_serde::Value;
 
 use crate::params::Params;
 
-/// Every parameter with its value, sorted by name.
+/// Every parameter with its value, sorted by name; of the `weights.*` paths only the running
+/// method's. The others say nothing about this node, and a `get_parameters` reply for all the
+/// parameters must stay under the ~1400 bytes RustDDS 0.15.1 sends whole (docs/node.md), which
+/// a path per network would pass.
 pub fn declared(params: &Params) -> Vec<(String, ParameterValue)> {
     let mut out = Vec::new();
     // Params holds only numbers, strings, booleans, paths and lists of them.
     let tree = yaml_serde::to_value(params).expect("parameters serialise to YAML");
     flatten("", &tree, &mut out);
+    let running = format!("weights.{}", params.method.name().replace('-', "_"));
+    out.retain(|(name, _)| !name.starts_with("weights.") || *name == running);
     out.sort_by(|a, b| a.0.cmp(&b.0));
     out
 }
@@ -89,6 +94,29 @@ mod tests {
         assert_eq!(
             get("weights.ronin_resnet"),
             ParameterValue::String("models/ronin-resnet.bpk".into())
+        );
+        // Only the running network's weights: the reply to a get_parameters for all of them
+        // stays small enough for RustDDS to send whole.
+        assert!(
+            declared
+                .iter()
+                .all(|(n, _)| !n.starts_with("weights.") || n == "weights.ronin_resnet")
+        );
+        let paper = Params {
+            method: crate::velocity::Method::Res2netCbam,
+            ..Params::default()
+        };
+        let names: Vec<String> = super::declared(&paper)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        assert!(
+            names.contains(&"weights.res2net_cbam".to_string()),
+            "{names:?}"
+        );
+        assert!(
+            !names.contains(&"weights.ronin_resnet".to_string()),
+            "{names:?}"
         );
         assert!(
             declared
