@@ -41,6 +41,7 @@ fn config(root: &Path) -> TrainConfig {
         epoch_windows: 24,
         batch_size: 8,
         learning_rate: 1e-3,
+        adam_epsilon: 1e-5,
         lr_factor: 0.1,
         lr_patience: 10,
         stride: 10,

@@ -54,6 +54,12 @@ pub struct TrainConfig {
     pub batch_size: usize,
     #[arg(long = "lr", default_value_t = 1e-3)]
     pub learning_rate: f64,
+    /// Adam's epsilon. burn's default, 1e-5, is what the shipped networks trained with;
+    /// PyTorch's, 1e-8 (RoNIN's code), lets RoNIN-TCN learn: at initialisation its first
+    /// blocks' gradients are ~1e-7, which 1e-5 all but freezes.
+    #[arg(long, default_value_t = 1e-5)]
+    #[serde(default = "default_adam_epsilon")]
+    pub adam_epsilon: f64,
     /// ReduceLROnPlateau on the validation loss: the factor...
     #[arg(long, default_value_t = 0.1)]
     pub lr_factor: f64,
@@ -125,6 +131,10 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 4)]
     #[serde(default = "default_legs_per_group")]
     pub legs_per_group: usize,
+}
+
+fn default_adam_epsilon() -> f64 {
+    1e-5
 }
 
 fn default_leg_weight() -> f64 {
@@ -315,6 +325,10 @@ fn load_sequences(
         return Err(TrainError::NoData(dir.to_path_buf()));
     }
     Ok(out)
+}
+
+fn adam(config: &TrainConfig) -> AdamConfig {
+    AdamConfig::new().with_epsilon(config.adam_epsilon as f32)
 }
 
 /// The validation bags of `dirs` and the start of every `stride`-th window of each.
@@ -744,7 +758,7 @@ pub fn train(
         let net = load_net(&config.architecture, &files.model, &device)?;
         let optim_record = OptimizerRecord::load(&files.optimizer)
             .map_err(|e| checkpoint_error(&files.optimizer, e))?;
-        let optim = AdamConfig::new().init().load_record(optim_record);
+        let optim = adam(config).init().load_record(optim_record);
         log(&format!(
             "resuming at epoch {} batch {} ({} s trained so far)",
             state.epoch + 1,
@@ -772,7 +786,7 @@ pub fn train(
             }
             None => config.architecture.init(&device),
         };
-        (net, AdamConfig::new().init(), state)
+        (net, adam(config).init(), state)
     };
     let mut train_seqs = load_sequences(&config.train_dir, &config.pipeline, log)?;
     if let Some(dir) = &config.waypoint_train_dir {
