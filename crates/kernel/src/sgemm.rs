@@ -82,12 +82,6 @@ impl Kernel {
         }
     }
 
-    /// The kernel `INERTIAL_ODOMETRY_KERNEL` names, as [`Kernel::choose`] takes it (unset: auto).
-    pub fn from_env() -> Result<Kernel, String> {
-        let name = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());
-        Kernel::choose(name.trim())
-    }
-
     /// Whether `Precision::Auto` multiplies in bf16 on this kernel here.
     pub fn bf16(self) -> bool {
         Precision::Auto.bf16(self)

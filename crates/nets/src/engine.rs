@@ -18,7 +18,7 @@ use super::blocks::ConvBn;
 use super::cbam::Cbam as BurnCbam;
 use super::res2net::{Bottle2neck as BurnBottle2neck, Res2NetCbam};
 use super::resnet::{BasicBlock as BurnBasicBlock, RoninResNet};
-use super::sgemm::{Kernel, Left, Options, Packed, matmul_acc};
+use super::sgemm::{KERNEL_VARIABLE, Kernel, Left, Options, Packed, Precision, matmul_acc};
 
 /// Activations `[channels][batch][time]`, row-major: row `c` holds every window's time series of
 /// channel `c`, one after the other.
@@ -561,6 +561,60 @@ impl FastRoninResNet {
     }
 }
 
+/// What runs the networks: the engine on one of its matrix kernels, or burn's own modules on
+/// the inference backend, the reference the engine is tested against (and what the sequence
+/// networks always run on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Runner {
+    Engine(Kernel),
+    Burn,
+}
+
+impl Runner {
+    /// `auto` (the engine on the fastest kernel here), a kernel's name, or `burn`; a kernel this
+    /// CPU lacks is an error.
+    pub fn choose(name: &str) -> Result<Runner, String> {
+        if name == "burn" {
+            return Ok(Runner::Burn);
+        }
+        if name != "auto" && !Kernel::ALL.iter().any(|k| k.name() == name) {
+            return Err(format!(
+                "unknown kernel {name:?} (auto, avx512, avx2, portable or burn)"
+            ));
+        }
+        Kernel::choose(name).map(Runner::Engine)
+    }
+
+    /// The runner `INERTIAL_ODOMETRY_KERNEL` names (unset: auto).
+    pub fn from_env() -> Result<Runner, String> {
+        let name = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());
+        Runner::choose(name.trim())
+    }
+
+    /// Whether the default precision multiplies in bf16 here.
+    pub fn bf16(self) -> bool {
+        matches!(self, Runner::Engine(k) if k.bf16())
+    }
+
+    /// Every runner this CPU has.
+    pub fn available() -> impl Iterator<Item = Runner> {
+        Kernel::ALL
+            .into_iter()
+            .filter(|k| k.available())
+            .map(Runner::Engine)
+            .chain([Runner::Burn])
+    }
+}
+
+impl std::fmt::Display for Runner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Runner::Engine(k) => write!(f, "{k}"),
+            Runner::Burn => f.write_str("burn"),
+        }
+    }
+}
+
 /// A network compiled from its folded burn module, or the burn module itself for the sequence
 /// networks, which the engine has no layout for. (One lives per source, so the variants' size
 /// difference costs nothing worth a box.)
@@ -651,6 +705,15 @@ impl FastNet {
             other => FastNet::Burn(other.clone()),
         }
     }
+
+    /// A folded network as `runner` runs it: compiled for the engine's kernel, or kept as the
+    /// burn module.
+    pub fn for_runner(net: super::VelocityNet, runner: Runner, precision: Precision) -> FastNet {
+        match runner {
+            Runner::Engine(kernel) => FastNet::new(&net, Options { kernel, precision }),
+            Runner::Burn => FastNet::Burn(net),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -660,8 +723,6 @@ mod tests {
         training_device,
     };
     use super::*;
-    use crate::sgemm::Precision;
-    use crate::source::Runner;
     use crate::weights::Cast;
     use burn::tensor::{DType, Distribution};
 
@@ -702,18 +763,8 @@ mod tests {
             .fold(0.0f32, f32::max)
             .max(1e-3);
         for runner in Runner::available() {
-            let fast = match runner {
-                Runner::Engine(kernel) => FastNet::new(
-                    net,
-                    Options {
-                        kernel,
-                        precision: Precision::F32,
-                    },
-                ),
-                // The burn runner's own layout conversion, `[6][batch][time]` in and out.
-                Runner::Burn => FastNet::Burn(net.clone()),
-            };
-            let got = fast.forward(&act);
+            // The burn runner checks its own layout conversion, `[6][batch][time]` in and out.
+            let got = FastNet::for_runner(net.clone(), runner, Precision::F32).forward(&act);
             for (g, w) in got.iter().zip(&want) {
                 assert!(
                     (g - w).abs() <= 1e-4 * scale,

@@ -4,66 +4,13 @@ use std::path::Path;
 
 use nalgebra::{UnitComplex, Vector2};
 
+pub use super::engine::Runner;
 use super::engine::{Act, FastNet};
 use super::inference_device;
-use super::sgemm::{KERNEL_VARIABLE, Kernel, Options, Precision};
+use super::sgemm::{Kernel, Precision};
 use super::weights::{self, WeightsError, WeightsInfo};
 use inertial_odometry_core::resample::Window;
 use inertial_odometry_core::velocity::VelocitySource;
-
-/// What runs the networks: the engine on one of its matrix kernels, or burn's own modules on
-/// the inference backend, the reference the engine is tested against (and what the sequence
-/// networks always run on).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Runner {
-    Engine(Kernel),
-    Burn,
-}
-
-impl Runner {
-    /// `auto` (the engine on the fastest kernel here), a kernel's name, or `burn`; a kernel this
-    /// CPU lacks is an error.
-    pub fn choose(name: &str) -> Result<Runner, String> {
-        if name == "burn" {
-            return Ok(Runner::Burn);
-        }
-        if name != "auto" && !Kernel::ALL.iter().any(|k| k.name() == name) {
-            return Err(format!(
-                "unknown kernel {name:?} (auto, avx512, avx2, portable or burn)"
-            ));
-        }
-        Kernel::choose(name).map(Runner::Engine)
-    }
-
-    /// The runner `INERTIAL_ODOMETRY_KERNEL` names (unset: auto).
-    pub fn from_env() -> Result<Runner, String> {
-        let name = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());
-        Runner::choose(name.trim())
-    }
-
-    /// Whether the default precision multiplies in bf16 here.
-    pub fn bf16(self) -> bool {
-        matches!(self, Runner::Engine(k) if k.bf16())
-    }
-
-    /// Every runner this CPU has.
-    pub fn available() -> impl Iterator<Item = Runner> {
-        Kernel::ALL
-            .into_iter()
-            .filter(|k| k.available())
-            .map(Runner::Engine)
-            .chain([Runner::Burn])
-    }
-}
-
-impl std::fmt::Display for Runner {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Runner::Engine(k) => write!(f, "{k}"),
-            Runner::Burn => f.write_str("burn"),
-        }
-    }
-}
 
 /// How the networks run: engine options of the command line, not ROS parameters (a
 /// `get_parameters` reply holds no more values through RustDDS 0.15.1; see docs/node.md).
@@ -107,18 +54,8 @@ impl NetworkSource {
     pub fn load(path: &Path, expected: &str, inference: Inference) -> Result<Self, WeightsError> {
         let (net, info) = weights::load(path, expected, &inference_device())?;
         let n = inference.yaw_ensemble.max(1);
-        let net = match inference.kernel {
-            Runner::Engine(kernel) => FastNet::new(
-                &net.fold(),
-                Options {
-                    kernel,
-                    precision: inference.precision,
-                },
-            ),
-            Runner::Burn => FastNet::Burn(net.fold()),
-        };
         Ok(NetworkSource {
-            net,
+            net: FastNet::for_runner(net.fold(), inference.kernel, inference.precision),
             info,
             turns: (0..n)
                 .map(|k| UnitComplex::new(std::f64::consts::TAU * k as f64 / n as f64))
