@@ -6,11 +6,25 @@
 //! RoNIN trains it sequence to sequence on 400-sample windows against every sample's velocity.
 //! Here the per-sample velocities of a 200-sample window are averaged: the mean velocity over
 //! the window, which is what the other networks regress, so all train, run and score alike.
+//!
+//! The initialisation differs from RoNIN's code, on purpose. There, `weight.data.normal_(0,
+//! 0.01)` on a weight-normalised convolution has no effect (the weight is recomputed from `g`
+//! and `v`), and the 1 x 1 residual projections of every block, all of which change width, start
+//! N(0, 0.01): the signal shrinks ~6x a block and the output's spread at init is ~1e-7, and
+//! trained here on the shipped recipe it never left zero's error. So `g` starts at sqrt 2 (He's
+//! scale for the PReLU that follows) and the projections at PyTorch's default, which keeps the
+//! blocks' spread level; the output convolution keeps RoNIN's N(0, 0.01).
+//!
+//! The input differs too: the forward subtracts gravity from the vertical specific force. The
+//! TCN has no normalisation (RoNIN-ResNet's batch norm absorbs the 9.8 m/s^2), and with it left
+//! in, a 300-step fit of 16 windows did not move off their variance while without it the loss
+//! fell 20x (docs/experiments.md, 2026-12-18).
 
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{Dropout, DropoutConfig, Initializer, PRelu, PReluConfig};
 use burn::prelude::*;
+use inertial_odometry_core::imu::GRAVITY;
 
 #[derive(Config, Debug)]
 pub struct RoninTcnConfig {
@@ -40,13 +54,13 @@ pub struct CausalConv {
 impl CausalConv {
     fn new(c_in: usize, c_out: usize, kernel: usize, dilation: usize, device: &Device) -> Self {
         let fan_in = (c_in * kernel) as f64;
-        // PyTorch's Conv1d default; weight_norm then starts g at |v|.
+        // The direction as PyTorch's Conv1d default; the norm He's (see the module's doc).
         let v = Initializer::KaimingUniform {
             gain: 1.0 / 3f64.sqrt(),
             fan_out_only: false,
         }
         .init_with([c_out, c_in, kernel], Some(c_in * kernel), None, device);
-        let g = Param::from_tensor(norms(&v.val()).detach());
+        let g = Initializer::Constant { value: 2f64.sqrt() }.init([c_out], device);
         let bound = 1.0 / fan_in.sqrt();
         let bias = Initializer::Uniform {
             min: -bound,
@@ -143,14 +157,6 @@ pub struct RoninTcn {
     dropout: Dropout,
 }
 
-/// RoNIN's TCN initialises its 1 x 1 convolutions N(0, 0.01).
-fn small_normal() -> Initializer {
-    Initializer::Normal {
-        mean: 0.0,
-        std: 0.01,
-    }
-}
-
 impl RoninTcnConfig {
     pub fn init(&self, device: &Device) -> RoninTcn {
         let mut c_in = self.channels_in;
@@ -162,11 +168,8 @@ impl RoninTcnConfig {
                 let block = TemporalBlock {
                     conv1: CausalConv::new(c_in, c_out, self.kernel, 1 << i, device),
                     conv2: CausalConv::new(c_out, c_out, self.kernel, 1 << i, device),
-                    downsample: (c_in != c_out).then(|| {
-                        Conv1dConfig::new(c_in, c_out, 1)
-                            .with_initializer(small_normal())
-                            .init(device)
-                    }),
+                    downsample: (c_in != c_out)
+                        .then(|| Conv1dConfig::new(c_in, c_out, 1).init(device)),
                     act1: PReluConfig::new().init(device),
                     act2: PReluConfig::new().init(device),
                     act: PReluConfig::new().init(device),
@@ -179,7 +182,10 @@ impl RoninTcnConfig {
         RoninTcn {
             blocks,
             output: Conv1dConfig::new(c_in, self.outputs, 1)
-                .with_initializer(small_normal())
+                .with_initializer(Initializer::Normal {
+                    mean: 0.0,
+                    std: 0.01,
+                })
                 .init(device),
             dropout: DropoutConfig::new(self.dropout).init(),
         }
@@ -192,9 +198,12 @@ impl RoninTcnConfig {
 }
 
 impl RoninTcn {
-    /// `[batch, 6, window]` -> `[batch, 2]`: the mean of the per-sample velocities.
+    /// `[batch, 6, window]` -> `[batch, 2]`: the mean of the per-sample velocities. The last
+    /// channel, the world-frame vertical specific force, goes in less gravity.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
-        let mut x = x;
+        let [batch, channels, t] = x.dims();
+        let up = x.clone().narrow(1, channels - 1, 1).sub_scalar(GRAVITY);
+        let mut x = x.slice_assign([0..batch, channels - 1..channels, 0..t], up);
         for block in &self.blocks {
             x = block.forward(x);
         }
@@ -254,5 +263,27 @@ mod tests {
                 Tolerance::rel_abs(1e-5, 1e-6),
             );
         assert_eq!(RoninTcnConfig::new().receptive_field(), 253);
+    }
+
+    /// At init, windows that differ still differ after the last block: with RoNIN's own init
+    /// the spread of the window means across a batch fell ~10^4 times over the six blocks.
+    #[test]
+    fn the_input_reaches_the_last_block_at_init() {
+        let device = crate::inference_device();
+        device.seed(5);
+        let net = RoninTcnConfig::new().init(&device);
+        let spread = |x: &Tensor<3>| {
+            let [_, c, _] = x.dims();
+            let means = x.clone().mean_dim(2).reshape([-1, c as i32]);
+            means.var(0).sqrt().mean().into_scalar::<f32>()
+        };
+        let mut x = Tensor::<3>::random([32, 6, 200], Distribution::Normal(0.0, 1.0), &device);
+        let mut spreads: Vec<f32> = Vec::new();
+        for block in &net.blocks {
+            x = block.forward(x);
+            spreads.push(spread(&x));
+        }
+        let (first, last) = (spreads[0], spreads[spreads.len() - 1]);
+        assert!(last > 0.3 * first, "block spreads {spreads:?}");
     }
 }
