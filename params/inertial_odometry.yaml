@@ -33,7 +33,8 @@ inertial_odometry:
       # beside an installed PREFIX/bin, or the source tree built from; the first that has the file.
       ronin_resnet: models/ronin-resnet.bpk
       res2net_cbam: models/res2net-cbam.bpk
-      ronin_lstm: models/ronin-lstm.bpk  # baselines: not shipped yet, `train --network ronin-lstm` (-tcn, ionet)
+      ronin_lstm: models/ronin-lstm.bpk
+      # RoNIN-TCN and IONet: not shipped yet, `train --network ronin-tcn` (ionet)
       ronin_tcn: models/ronin-tcn.bpk
       ionet: models/ionet.bpk
     node:

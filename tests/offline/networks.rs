@@ -163,7 +163,7 @@ fn a_network_drives_the_same_replay_pipeline() {
     }
 }
 
-/// The weights shipped in params/ load into their architectures and produce finite velocities,
+/// The weights shipped in models/ load into their architectures and produce finite velocities,
 /// with the validation error that sets the odometry covariance.
 #[test]
 fn shipped_weights_load_and_run() {
@@ -185,6 +185,7 @@ fn shipped_weights_load_and_run() {
     for (path, name) in [
         (&paths.ronin_resnet, "ronin-resnet"),
         (&paths.res2net_cbam, "res2net-cbam"),
+        (&paths.ronin_lstm, "ronin-lstm"),
     ] {
         let mut source =
             NetworkSource::load(&paths.resolve(path), name, Inference::default()).unwrap();
