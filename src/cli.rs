@@ -592,6 +592,10 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
                 })?)
             })();
             bar.inc(1);
+            if bar.is_hidden() {
+                // No terminal to draw the bar on: a line a bag, so a log shows the progress.
+                eprintln!("{}/{} bags: {}", bar.position(), bags.len(), path.display());
+            }
             Some(r)
         })
         .collect();
@@ -746,7 +750,8 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         bar.set_style(style);
     }
     let mut log = |line: &str| {
-        bar.println(line);
+        // `println` prints nothing where stderr is no terminal (nohup, a log file).
+        bar.suspend(|| eprintln!("{line}"));
         use std::io::Write;
         let _ = writeln!(log_file, "{line}");
     };
