@@ -577,6 +577,7 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         bar.set_style(style);
     }
     let interrupt = interrupt_flag();
+    let finished = AtomicUsize::new(0);
     // Bags are independent: rayon spreads them over the cores, results kept in bag order.
     let results: Vec<Option<Result<ReplayResult, CliError>>> = bags
         .par_iter()
@@ -591,10 +592,12 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
                     checked(&interrupt)
                 })?)
             })();
-            bar.inc(1);
             if bar.is_hidden() {
                 // No terminal to draw the bar on: a line a bag, so a log shows the progress.
-                eprintln!("{}/{} bags: {}", bar.position(), bags.len(), path.display());
+                let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
+                eprintln!("{done}/{} bags: {}", bags.len(), path.display());
+            } else {
+                bar.inc(1);
             }
             Some(r)
         })

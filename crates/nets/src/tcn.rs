@@ -16,9 +16,9 @@
 //! blocks' spread level; the output convolution keeps RoNIN's N(0, 0.01).
 //!
 //! The input differs too: the forward subtracts gravity from the vertical specific force. The
-//! TCN has no normalisation (RoNIN-ResNet's batch norm absorbs the 9.8 m/s^2), and with it left
-//! in, a 300-step fit of 16 windows did not move off their variance while without it the loss
-//! fell 20x (docs/experiments.md, 2026-12-18).
+//! TCN has no normalisation (RoNIN-ResNet's batch norm absorbs the 9.8 m/s^2): with it left in,
+//! a 300-step fit of 16 windows ended at a loss of 0.14-0.22, without it at 0.011
+//! (docs/experiments.md, 2026-12-18).
 
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
