@@ -13,7 +13,7 @@ use crate::bag::{Bag, BagError, Topics, find_bags};
 use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::sgemm::Precision;
-use crate::nets::source::{Inference, Runner};
+use crate::nets::source::{Inference, Runner, YawMode};
 use crate::nets::weights::Architecture;
 use crate::nets::weights::WeightsError;
 use crate::nets::{CbamPlacement, TrainDevice};
@@ -138,10 +138,15 @@ pub struct Engine {
     /// AVX512_BF16 and the avx512 kernel runs; else f32) or f32.
     #[arg(long, default_value = "auto")]
     pub precision: Precision,
-    /// Run each window N times, turned about the vertical by 360/N degree steps, and average
-    /// the velocities turned back (1: once). Cancels the networks' fixed-direction bias.
+    /// Average the networks' velocities over the input turned about the vertical by 360/N
+    /// degree steps, turned back (1: none). Cancels the networks' fixed-direction bias.
     #[arg(long, default_value_t = 4)]
     pub yaw_ensemble: usize,
+    /// Where the N turns go: cycle (one pass a window, consecutive windows turned in turn,
+    /// each estimate the mean of the last N windows, stamped at their span's centre) or each
+    /// (every window run N times).
+    #[arg(long, default_value = "cycle")]
+    pub yaw_mode: YawMode,
 }
 
 impl Engine {
@@ -158,6 +163,7 @@ impl Engine {
             kernel,
             precision: self.precision,
             yaw_ensemble: self.yaw_ensemble,
+            yaw_mode: self.yaw_mode,
         })
     }
 }

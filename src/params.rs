@@ -29,7 +29,8 @@ pub struct Params {
     pub weights: WeightsPaths,
     /// The live node's queues and watchdog (replay ignores them).
     pub node: NodeConfig,
-    /// How the networks run: the command line's `--precision` and `--yaw-ensemble`.
+    /// How the networks run: the command line's `--kernel`, `--precision`, `--yaw-ensemble` and
+    /// `--yaw-mode`.
     #[serde(skip)]
     pub inference: Inference,
 }

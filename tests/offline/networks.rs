@@ -295,7 +295,7 @@ fn bf16_products_keep_the_shipped_networks_output() {
 fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is_not() {
     use inertial_odometry::align::AlignedSample;
     use inertial_odometry::nets::sgemm::Precision;
-    use inertial_odometry::nets::source::{Inference, NetworkSource};
+    use inertial_odometry::nets::source::{Inference, NetworkSource, YawMode};
     use inertial_odometry::resample::Window;
     use inertial_odometry::sources::WeightsPaths;
     use inertial_odometry::velocity::VelocitySource;
@@ -332,6 +332,7 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
         let inference = Inference {
             precision: Precision::F32,
             yaw_ensemble,
+            yaw_mode: YawMode::Each,
             ..Inference::default()
         };
         let mut source = NetworkSource::load(path, "ronin-resnet", inference).unwrap();
@@ -349,6 +350,36 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
     );
     assert!(ensemble < 1e-4, "ensemble off by {ensemble} m/s");
     assert!(single > 1e-3, "single pass off by only {single} m/s");
+
+    // The cycled ensemble spends the same turns on consecutive windows: over four repeats of
+    // one window it averages to the window's own ensemble.
+    let mut each = NetworkSource::load(
+        &shipped,
+        "ronin-resnet",
+        Inference {
+            precision: Precision::F32,
+            yaw_mode: YawMode::Each,
+            ..Inference::default()
+        },
+    )
+    .unwrap();
+    let mut cycle = NetworkSource::load(
+        &shipped,
+        "ronin-resnet",
+        Inference {
+            precision: Precision::F32,
+            ..Inference::default()
+        },
+    )
+    .unwrap();
+    let window = Window { samples: &walk };
+    let mut passes = Vec::new();
+    cycle.velocities(&[window, window, window, window], &mut passes);
+    let mean = passes.iter().sum::<nalgebra::Vector2<f64>>() / 4.0;
+    let off = (mean - each.velocity(&window)).norm();
+    assert!(off < 1e-5, "cycle off the ensemble by {off} m/s");
+    assert!((passes[0] - passes[1]).norm() > 1e-3, "the turns differ");
+    assert_eq!((cycle.span(), each.span()), (4, 1));
 
     let dir = tempfile::tempdir().unwrap();
     let canonical = dir.path().join("canonical.bpk");

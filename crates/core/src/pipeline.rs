@@ -1,6 +1,8 @@
 //! The pure pipeline: IMU samples in, velocities and poses out. It knows nothing of DDS or MCAP;
 //! the node and the bag replay both drive it, so what replay measures is what the node publishes.
 
+use std::collections::VecDeque;
+
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -55,18 +57,20 @@ impl Default for PipelineConfig {
     }
 }
 
-/// One output of the pipeline: the state at the centre of one window.
+/// One output of the pipeline: the state at the centre of what one estimate spans, one window
+/// or, under a network's cycled yaw ensemble, the last few.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {
-    /// The window's centre, the time this output describes (its ROS stamp).
+    /// The span's centre, the time this output describes (its ROS stamp).
     pub stamp_ns: i64,
+    /// The span's first and last samples.
     pub window_first_ns: i64,
     pub window_last_ns: i64,
-    /// Mean horizontal velocity over the window, world (`odom`) frame, m/s.
+    /// Mean horizontal velocity over the span, world (`odom`) frame, m/s.
     pub velocity: Vector2<f64>,
     /// Integrated horizontal position, `odom` frame, m.
     pub position: Vector2<f64>,
-    /// Body -> world at the window centre (the game rotation vector).
+    /// Body -> world at the stamp (the game rotation vector).
     pub orientation: UnitQuaternion<f64>,
     /// Path length integrated so far, m.
     pub distance: f64,
@@ -163,6 +167,32 @@ pub struct Pipeline {
     /// Samples of the windows waiting for the source, `window` each.
     pending: Vec<AlignedSample>,
     velocities: Vec<Vector2<f64>>,
+    recent: Recent,
+}
+
+/// The last windows' spans and velocities, for a source whose estimate averages several.
+struct Recent {
+    span: usize,
+    /// First and centre stamp, velocity; oldest first.
+    windows: VecDeque<(i64, i64, Vector2<f64>)>,
+}
+
+impl Recent {
+    /// Adds a window; returns the first stamp, the centre stamp and the mean velocity of the
+    /// span of the last `span` windows.
+    fn push(&mut self, window: &Window<'_>, velocity: Vector2<f64>) -> (i64, i64, Vector2<f64>) {
+        let newest = window.centre_ns();
+        self.windows
+            .push_back((window.first_ns(), newest, velocity));
+        if self.windows.len() > self.span {
+            self.windows.pop_front();
+        }
+        let k = self.windows.len() as i64;
+        // Offsets from the newest centre, so that summing stamps cannot overflow.
+        let behind: i64 = self.windows.iter().map(|w| newest - w.1).sum();
+        let mean: Vector2<f64> = self.windows.iter().map(|w| w.2).sum();
+        (self.windows[0].0, newest - behind / k, mean / k as f64)
+    }
 }
 
 impl Pipeline {
@@ -170,7 +200,6 @@ impl Pipeline {
         Pipeline {
             resampler: Resampler::new(config.rate_hz, config.max_gap),
             windower: Windower::new(config.window, config.stride),
-            source,
             integrator: Integrator::default(),
             counters: Counters::default(),
             orientation_source: config.orientation_source,
@@ -182,6 +211,11 @@ impl Pipeline {
             batch: config.batch.max(1),
             pending: Vec::new(),
             velocities: Vec::new(),
+            recent: Recent {
+                span: source.span().max(1),
+                windows: VecDeque::new(),
+            },
+            source,
         }
     }
 
@@ -199,6 +233,7 @@ impl Pipeline {
             self.finish(out);
             self.windower.reset();
             self.source.reset();
+            self.recent.windows.clear();
             self.integrator.hold();
         }
         for s in std::mem::take(&mut self.grid) {
@@ -225,15 +260,20 @@ impl Pipeline {
         self.velocities.clear();
         self.source.velocities(&windows, &mut self.velocities);
         for (window, &velocity) in windows.iter().zip(&self.velocities) {
-            let stamp_ns = window.centre_ns();
+            let (first_ns, stamp_ns, velocity) = self.recent.push(window, velocity);
             let position = self.integrator.step(stamp_ns, velocity);
+            // The newest window's sample at the stamp (its first, for spans over a window long).
+            let at = window
+                .samples
+                .partition_point(|s| s.stamp_ns < stamp_ns)
+                .min(window.samples.len() - 1);
             out.push(Estimate {
                 stamp_ns,
-                window_first_ns: window.first_ns(),
+                window_first_ns: first_ns,
                 window_last_ns: window.last_ns(),
                 velocity,
                 position,
-                orientation: window.samples[window.samples.len() / 2].orientation,
+                orientation: window.samples[at].orientation,
                 distance: self.integrator.distance(),
             });
         }
@@ -342,15 +382,21 @@ mod tests {
         );
     }
 
-    /// Batching changes when outputs appear, not what they are.
+    /// Batching changes when outputs appear, not what they are, for a source spanning several
+    /// windows too.
     #[test]
     fn batched_windows_give_the_same_outputs() {
-        let run = |batch: usize| {
+        let run = |batch: usize, spanning: bool| {
             let config = PipelineConfig {
                 batch,
                 ..PipelineConfig::default()
             };
-            let mut p = Pipeline::new(&config, Box::new(Constant(Vector2::new(0.5, 1.0))));
+            let source: Box<dyn VelocitySource> = if spanning {
+                Box::new(Counting(0.0))
+            } else {
+                Box::new(Constant(Vector2::new(0.5, 1.0)))
+            };
+            let mut p = Pipeline::new(&config, source);
             let mut out = Vec::new();
             for i in 0..1000 {
                 p.push(&sample(i * 5_000_000), &mut out);
@@ -359,14 +405,66 @@ mod tests {
             p.finish(&mut out);
             (before_finish, out)
         };
-        let (_, single) = run(1);
-        let (early, batched) = run(16);
-        assert_eq!(single, batched);
-        assert!(
-            early < batched.len(),
-            "the last partial batch waits for finish"
-        );
-        assert_eq!(single.len(), 81);
+        for spanning in [false, true] {
+            let (_, single) = run(1, spanning);
+            let (early, batched) = run(16, spanning);
+            assert_eq!(single, batched);
+            assert!(
+                early < batched.len(),
+                "the last partial batch waits for finish"
+            );
+            assert_eq!(single.len(), 81);
+        }
+    }
+
+    /// Velocity k on the k-th window since a restart, averaged over spans of 4 windows.
+    struct Counting(f64);
+
+    impl VelocitySource for Counting {
+        fn velocity(&mut self, _window: &Window<'_>) -> Vector2<f64> {
+            self.0 += 1.0;
+            Vector2::new(self.0, 0.0)
+        }
+
+        fn span(&self) -> usize {
+            4
+        }
+
+        fn reset(&mut self) {
+            self.0 = 0.0;
+        }
+    }
+
+    /// A source whose estimate averages the last few windows (the cycled yaw ensemble) gets
+    /// their mean velocity, stamped at the centre of their joint span, from the first window
+    /// after each restart on.
+    #[test]
+    fn a_source_spanning_several_windows_is_averaged_over_them_and_stamped_at_their_centre() {
+        let mut p = Pipeline::new(&PipelineConfig::default(), Box::new(Counting(0.0)));
+        let mut out = Vec::new();
+        let ms = |i: i64| i * 5_000_000;
+        for i in 0..300 {
+            p.push(&sample(ms(i)), &mut out);
+        }
+        let x: Vec<f64> = out.iter().map(|e| e.velocity.x).collect();
+        assert_eq!(&x[..6], &[1.0, 1.5, 2.0, 2.5, 3.5, 4.5]);
+        // Windows k = 0, 1, ... span samples 10k to 10k + 199, centred at 10k + 99.5 samples.
+        let firsts: Vec<i64> = out.iter().map(|e| e.window_first_ns).collect();
+        assert_eq!(&firsts[..6], &[0, 0, 0, 0, ms(10), ms(20)]);
+        assert_eq!(out[5].window_last_ns, ms(249));
+        assert_eq!(out[0].stamp_ns, ms(199) / 2);
+        assert_eq!(out[5].stamp_ns, (ms(20) + ms(249)) / 2);
+        // Position integrates the averaged velocities between the stamps.
+        let (a, b) = (out[4], out[5]);
+        let dt = (b.stamp_ns - a.stamp_ns) as f64 * 1e-9;
+        assert!((b.position.x - a.position.x - 4.5 * dt).abs() < 1e-12);
+        // A hole restarts the span: the first estimate after it is one window's again.
+        let before = out.len();
+        for i in 400..700 {
+            p.push(&sample(ms(i)), &mut out);
+        }
+        assert_eq!(out[before].velocity.x, 1.0);
+        assert_eq!(out[before].window_first_ns, ms(400));
     }
 
     #[test]

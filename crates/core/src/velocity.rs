@@ -47,6 +47,13 @@ pub trait VelocitySource: Send {
         }
     }
 
+    /// Consecutive windows whose velocities make one estimate: the pipeline averages the last
+    /// `span` of them and stamps the mean at their joint span's centre (a network's cycled yaw
+    /// ensemble, `nets::source::YawMode`).
+    fn span(&self) -> usize {
+        1
+    }
+
     /// The stream restarted after a hole: forget anything carried between windows.
     fn reset(&mut self) {}
 

@@ -20,8 +20,8 @@ pub struct Inference {
     /// The engine's kernel or burn (`--kernel`; the fastest this CPU has by default).
     pub kernel: Runner,
     pub precision: Precision,
-    /// Each window is run this many times, turned about the vertical in equal steps, and the
-    /// velocities turned back and averaged (1: once, as trained).
+    /// The yaw ensemble's size N: velocities of the input turned about the vertical in N equal
+    /// steps, turned back and averaged (1: as trained), spent as `yaw_mode` says.
     ///
     /// Training's random yaw makes a network nearly, not exactly, equivariant to yaw; what is
     /// left is partly an output bias fixed in the window's frame, which integrates into a
@@ -30,6 +30,7 @@ pub struct Inference {
     /// 2.60 -> 1.79 m (RoNIN-ResNet) and 4.19 -> 1.81 m (paper net) at N = 4; N = 8 gained
     /// nothing more.
     pub yaw_ensemble: usize,
+    pub yaw_mode: YawMode,
 }
 
 impl Default for Inference {
@@ -38,6 +39,32 @@ impl Default for Inference {
             kernel: Runner::Engine(Kernel::best()),
             precision: Precision::default(),
             yaw_ensemble: 4,
+            yaw_mode: YawMode::default(),
+        }
+    }
+}
+
+/// Where the yaw ensemble's N turns go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum YawMode {
+    /// One pass a window: consecutive windows take the turns in turn, and the pipeline averages
+    /// the last N windows' velocities into one estimate of their joint span. A bias fixed in the
+    /// window's frame cancels as in `Each`, at a quarter of its cost for N = 4; the estimate
+    /// covers (N - 1) strides more than one window and is stamped at that span's centre.
+    #[default]
+    Cycle,
+    /// N passes a window, averaged per window.
+    Each,
+}
+
+impl std::str::FromStr for YawMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "cycle" => Ok(YawMode::Cycle),
+            "each" => Ok(YawMode::Each),
+            _ => Err(format!("unknown yaw ensemble mode {s:?} (cycle or each)")),
         }
     }
 }
@@ -47,6 +74,9 @@ pub struct NetworkSource {
     info: WeightsInfo,
     /// The ensemble's turns.
     turns: Vec<UnitComplex<f64>>,
+    mode: YawMode,
+    /// Windows run since the last restart: the next window's turn under `YawMode::Cycle`.
+    windows_run: usize,
 }
 
 impl NetworkSource {
@@ -66,6 +96,8 @@ impl NetworkSource {
             turns: (0..n)
                 .map(|k| UnitComplex::new(std::f64::consts::TAU * k as f64 / n as f64))
                 .collect(),
+            mode: inference.yaw_mode,
+            windows_run: 0,
         })
     }
 
@@ -85,7 +117,11 @@ impl VelocitySource for NetworkSource {
         let Some(n) = windows.first().map(|w| w.samples.len()) else {
             return;
         };
-        let r = self.turns.len();
+        // Passes a window.
+        let r = match self.mode {
+            YawMode::Cycle => 1,
+            YawMode::Each => self.turns.len(),
+        };
         let mut x = Act::zeros(6, windows.len() * r, n);
         let (mut window_in, mut one) = (vec![0.0f32; 6 * n], vec![0.0f32; 6 * n]);
         // What turns each pass's output back into the window's frame.
@@ -104,7 +140,15 @@ impl VelocitySource for NetworkSource {
             } else {
                 UnitComplex::identity()
             };
-            for (k, turn) in self.turns.iter().enumerate() {
+            let turns = match self.mode {
+                YawMode::Cycle => {
+                    let k = self.windows_run % self.turns.len();
+                    &self.turns[k..=k]
+                }
+                YawMode::Each => &self.turns[..],
+            };
+            self.windows_run += 1;
+            for (k, turn) in turns.iter().enumerate() {
                 one.copy_from_slice(&window_in);
                 canonical::turn(&mut one, n, *turn);
                 x.set_window(w * r + k, &one);
@@ -116,6 +160,17 @@ impl VelocitySource for NetworkSource {
             let sum: Vector2<f64> = vs.iter().zip(backs).map(|(v, back)| back * v).sum();
             out.push(sum / r as f64);
         }
+    }
+
+    fn span(&self) -> usize {
+        match self.mode {
+            YawMode::Cycle => self.turns.len(),
+            YawMode::Each => 1,
+        }
+    }
+
+    fn reset(&mut self) {
+        self.windows_run = 0;
     }
 
     fn measured_rmse(&self) -> Option<f64> {
