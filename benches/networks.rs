@@ -2,10 +2,12 @@
 //! burn's CPU backends; batch-1 latency (median, p99) and batch-64 throughput. Thread count is the
 //! environment's (`RAYON_NUM_THREADS=1` for one core).
 //!
-//! `cargo bench --bench networks [-- --quick] [-- engine] [-- ndarray] [-- train]`: burn-ndarray is slow
-//! enough (about 0.3 s per paper-net window) that it only runs when asked; `train` times one
-//! training step per network instead (batch 128, MSE, Adam: what `train` does per batch) on
-//! `nets::training_device()`.
+//! `cargo bench --bench networks [-- --quick] [-- engine] [-- ndarray] [-- train] [-- limit]`:
+//! burn-ndarray is slow enough (about 0.3 s per paper-net window) that it only runs when asked;
+//! `train` times one training step per network instead (batch 128, MSE, Adam: what `train` does
+//! per batch) on `nets::training_device()`; `limit` prints the measured FMA limit of the threads
+//! alone (GFLOP/s), for `benches/reference.py --limit`. Each row's windows/s are also given as a
+//! share of that limit: windows/s x the engine's FLOP count of a window / the limit.
 
 use std::time::Instant;
 
@@ -14,6 +16,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use inertial_odometry::nets::engine::{Act, FastNet};
+use inertial_odometry::nets::limit;
 use inertial_odometry::nets::sgemm::{Kernel, Options, Precision};
 use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, VelocityNet, training_device};
 
@@ -38,17 +41,50 @@ fn threads() -> String {
     std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into())
 }
 
+fn thread_count() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// What the rows are compared with: the network's FLOP a window and the threads' FMA limit,
+/// GFLOP/s.
+struct Limit {
+    flops: f64,
+    gflops: Option<f64>,
+}
+
+impl Limit {
+    fn share(&self, windows_per_s: f64) -> String {
+        self.gflops.map_or("-".into(), |l| {
+            format!("{:.0} %", 100.0 * windows_per_s * self.flops / 1e9 / l)
+        })
+    }
+}
+
 /// Times `forward(batch)`'s closure at batch 1 and 64 and prints the table row.
-fn bench<F: FnMut()>(name: &str, runtime: &str, forward: impl Fn(usize) -> F, quick: bool) {
+fn bench<F: FnMut()>(
+    name: &str,
+    runtime: &str,
+    forward: impl Fn(usize) -> F,
+    limit: &Limit,
+    quick: bool,
+) {
     let runs = if quick { 10 } else { 50 };
     let single = time(forward(1), runs);
     let batch = time(forward(64), if quick { 3 } else { 10 });
+    let (one, many) = (
+        1.0 / percentile(&single, 0.5),
+        64.0 / percentile(&batch, 0.5),
+    );
     println!(
-        "| {name} | {runtime} | {} | {:.2} ms | {:.2} ms | {:.0} windows/s |",
+        "| {name} | {runtime} | {} | {:.2} ms | {:.2} ms | {many:.0} windows/s | {} | {} |",
         threads(),
         percentile(&single, 0.5) * 1e3,
         percentile(&single, 0.99) * 1e3,
-        64.0 / percentile(&batch, 0.5),
+        limit.share(one),
+        limit.share(many),
     );
 }
 
@@ -110,6 +146,11 @@ fn networks(device: &Device) -> [(&'static str, VelocityNet); 2] {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
+    let measured = limit::measure(thread_count());
+    if args.iter().any(|a| a == "limit") {
+        println!("{:.1}", measured.map_or(0.0, |l| l.all_threads));
+        return;
+    }
     if args.iter().any(|a| a == "train") {
         println!("| network | runtime | threads | training step, batch 128 |");
         println!("| --- | --- | --- | --- |");
@@ -131,10 +172,34 @@ fn main() {
     if args.iter().any(|a| a == "ndarray") {
         backends.push(("burn-ndarray", Device::ndarray()));
     }
-    println!("| network | runtime | threads | batch 1 median | batch 1 p99 | batch 64 |");
-    println!("| --- | --- | --- | --- | --- | --- |");
-    let nets = networks(&Device::flex()).map(|(name, net)| (name, net.fold()));
-    for (name, net) in &nets {
+    match measured {
+        Some(l) => println!(
+            "FMA limit, measured: {} threads {:.1} GFLOP/s (clock {:.2} GHz, {:.2} 8-lane FMAs a \
+             cycle a thread; one thread {:.1})\n",
+            l.threads,
+            l.all_threads,
+            l.ghz,
+            l.fma_units(),
+            l.one_thread
+        ),
+        None => println!("FMA limit: not measured (no AVX2 and FMA)\n"),
+    }
+    println!(
+        "| network | runtime | threads | batch 1 median | batch 1 p99 | batch 64 | batch 1 of the \
+         FMA limit | batch 64 of the FMA limit |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let nets = networks(&Device::flex()).map(|(name, net)| {
+        let net = net.fold();
+        let limit = Limit {
+            flops: FastNet::new(&net, Options::default())
+                .flops_per_window(200)
+                .unwrap_or(0) as f64,
+            gflops: measured.map(|l| l.all_threads),
+        };
+        (name, net, limit)
+    });
+    for (name, net, limit) in &nets {
         // Every kernel this CPU has; bf16 products only exist on the AVX-512 one.
         for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
             for precision in [Precision::Auto, Precision::F32] {
@@ -146,15 +211,21 @@ fn main() {
                     _ => format!("engine {kernel}"),
                 };
                 let fast = FastNet::new(net, Options { kernel, precision });
-                bench(name, &runtime, |b| engine_forward(&fast, b), quick);
+                bench(name, &runtime, |b| engine_forward(&fast, b), limit, quick);
             }
         }
     }
     for (backend, device) in backends {
-        for (name, net) in &nets {
+        for (name, net, limit) in &nets {
             // Weights made on flex move to the backend under test.
             let net = net.clone().to_device(&device);
-            bench(name, backend, |b| burn_forward(&net, &device, b), quick);
+            bench(
+                name,
+                backend,
+                |b| burn_forward(&net, &device, b),
+                limit,
+                quick,
+            );
         }
     }
 }

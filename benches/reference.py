@@ -1,12 +1,14 @@
 """The two velocity networks in PyTorch and ONNX Runtime, timed as `benches/networks.rs` times
-ours, so `scripts/bench-compare.sh` can put the figures side by side from one run.
+ours, so `scripts/bench.sh --compare` can put the figures side by side from one run.
 
 The layouts are those of src/nets (method.md sections 3-4); the script checks their trainable
 parameter counts against the ones the Rust unit test pins before timing anything. Random weights,
 eval mode (BatchNorm on running statistics, dropout off). PyTorch runs eager, as RoNIN's code does;
 ONNX Runtime gets the export with every graph optimisation (it folds BatchNorm itself).
 
-    python benches/reference.py --threads 1 [--quick] [--train]   (--train: a training step only)
+    python benches/reference.py --threads 1 [--quick] [--train] [--limit GFLOPS]
+
+(--train: a training step only; --limit: the threads' FMA limit, for the rows' shares of it)
 """
 
 import argparse
@@ -145,10 +147,25 @@ def percentile(s, p):
     return s[round((len(s) - 1) * p)]
 
 
-def row(name, runtime, threads, single, batch):
+def flops_per_window(net):
+    """PyTorch's own count of a window's FLOP (2 a multiply-add), as the engine counts."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        net(torch.randn(1, CHANNELS, WINDOW))
+    return counter.get_total_flops()
+
+
+def row(name, runtime, threads, single, batch, flops=None, limit=None):
+    one, many = 1 / percentile(single, 0.5), 64 / percentile(batch, 0.5)
+
+    def share(windows_per_s):
+        return f"{100 * windows_per_s * flops / 1e9 / limit:.0f} %" if limit else "-"
+
     return (
         f"| {name} | {runtime} | {threads} | {percentile(single, 0.5) * 1e3:.2f} ms | "
-        f"{percentile(single, 0.99) * 1e3:.2f} ms | {64 / percentile(batch, 0.5):.0f} windows/s |"
+        f"{percentile(single, 0.99) * 1e3:.2f} ms | {many:.0f} windows/s | {share(one)} | "
+        f"{share(many)} |"
     )
 
 
@@ -202,6 +219,8 @@ def main():
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true")
     p.add_argument("--train", action="store_true", help="time a training step (batch 128) instead")
+    p.add_argument("--limit", type=float, help="the threads' FMA limit, GFLOP/s "
+                   "(`cargo bench --bench networks -- limit`), for the rows' shares of it")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(1)
@@ -215,11 +234,13 @@ def main():
             step = bench_train(net, 2 if a.quick else 5)
             print(f"| {name} | {torch_name} | {a.threads} | {step:.2f} s |", flush=True)
             continue
-        print(row(name, torch_name, a.threads, *bench_torch(net, runs, batch_runs)), flush=True)
+        flops = flops_per_window(net)
+        print(row(name, torch_name, a.threads, *bench_torch(net, runs, batch_runs), flops,
+                  a.limit), flush=True)
         import onnxruntime
 
         print(row(name, f"ONNX Runtime {onnxruntime.__version__}", a.threads,
-                  *bench_ort(net, a.threads, runs, batch_runs)), flush=True)
+                  *bench_ort(net, a.threads, runs, batch_runs), flops, a.limit), flush=True)
 
 if __name__ == "__main__":
     main()

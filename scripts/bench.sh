@@ -48,7 +48,8 @@ out=benches/results-$class.md
   for threads in 1 2; do
     RAYON_NUM_THREADS=$threads MATMUL_NUM_THREADS=$threads cargo bench -q --bench networks -- "${quick[@]}"
     if [ "$compare" = 1 ]; then
-      .bench-venv/bin/python benches/reference.py --threads "$threads" "${quick[@]}"
+      limit=$(RAYON_NUM_THREADS=$threads cargo bench -q --bench networks -- limit)
+      .bench-venv/bin/python benches/reference.py --threads "$threads" --limit "$limit" "${quick[@]}"
     fi
     echo
   done

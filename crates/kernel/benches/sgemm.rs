@@ -4,6 +4,7 @@
 
 use std::time::Instant;
 
+use inertial_odometry_kernel::limit;
 use inertial_odometry_kernel::sgemm::{Kernel, Left, Options, Packed, Precision, matmul_acc};
 
 /// (rows of weights, depth, columns): a deep paper-network 1x1 convolution over a batch of 64
@@ -22,8 +23,28 @@ fn main() {
         .ok()
         .and_then(|t| t.parse().ok())
         .unwrap_or(1usize);
-    println!("| kernel | shape m x k x n | threads | GFLOP/s |");
-    println!("| --- | --- | --- | --- |");
+    let limit = limit::measure(threads);
+    match limit {
+        Some(l) => println!(
+            "FMA limit, measured: clock {:.2} GHz; one thread {:.1} GFLOP/s ({:.2} 8-lane FMAs a \
+             cycle), {} threads {:.1} GFLOP/s\n",
+            l.ghz,
+            l.one_thread,
+            l.fma_units(),
+            l.threads,
+            l.all_threads
+        ),
+        None => println!("FMA limit: not measured (no AVX2 and FMA)\n"),
+    }
+    let peak = limit.map(|l| {
+        if threads > 1 {
+            l.all_threads
+        } else {
+            l.one_thread
+        }
+    });
+    println!("| kernel | shape m x k x n | threads | GFLOP/s | of the FMA limit |");
+    println!("| --- | --- | --- | --- | --- |");
     for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
         for (m, k, n) in SHAPES {
             let a: Vec<f32> = (0..m * k).map(|i| (i % 17) as f32 / 8.0 - 1.0).collect();
@@ -51,7 +72,8 @@ fn main() {
                 reps += 1;
             }
             let gflops = flops * reps as f64 / start.elapsed().as_secs_f64() / 1e9;
-            println!("| {kernel} | {m} x {k} x {n} | {threads} | {gflops:.1} |");
+            let share = peak.map_or("-".into(), |p| format!("{:.0} %", 100.0 * gflops / p));
+            println!("| {kernel} | {m} x {k} x {n} | {threads} | {gflops:.1} | {share} |");
         }
     }
 }

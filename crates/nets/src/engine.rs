@@ -174,6 +174,7 @@ impl Conv {
             }
         }
         let k = self.channels_in * self.kernel;
+        cx.count(self.channels_out * k * n);
         if self.kernel == 1 && self.stride == 1 {
             matmul_acc(
                 out,
@@ -271,6 +272,7 @@ impl Dense {
     /// `x` is `[batch][inputs]`.
     fn forward(&self, x: &[f32], relu: bool, cx: &Cx) -> Vec<f32> {
         let batch = x.len() / self.inputs;
+        cx.count(batch * self.inputs * self.outputs);
         let mut y: Vec<f32> = (0..batch).flat_map(|_| self.bias.iter().copied()).collect();
         matmul_acc(
             &mut y,
@@ -656,6 +658,18 @@ impl FastNet {
         (0..v.len() / 2).map(move |i| nalgebra::Vector2::new(v[2 * i] as f64, v[2 * i + 1] as f64))
     }
 
+    /// FLOP of one window of `len` samples (2 a multiply-add of the convolutions and linear
+    /// layers, as PyTorch's `FlopCounterMode` counts), the figure windows/s are compared with
+    /// the CPU's FMA limit by; `None` for a network burn runs.
+    pub fn flops_per_window(&self, len: usize) -> Option<usize> {
+        if matches!(self, FastNet::Burn(_)) {
+            return None;
+        }
+        let mut cx = Cx::new(false);
+        self.run(&Act::zeros(6, 1, len), &mut cx);
+        Some(2 * cx.multiply_adds.get())
+    }
+
     fn run(&self, x: &Act, cx: &mut Cx) -> Vec<f32> {
         match self {
             FastNet::RoninResNet(n) => n.forward(x, cx),
@@ -676,11 +690,12 @@ fn burn_forward(net: &super::VelocityNet, x: &Act) -> Vec<f32> {
     tensor_data(net.forward(input))
 }
 
-/// Working state of one forward pass: the im2col buffer, and whether its matrix products may
-/// be shared out over threads (not when the batch already is).
+/// Working state of one forward pass: the im2col buffer, whether its matrix products may be
+/// shared out over threads (not when the batch already is), and the multiply-adds they did.
 struct Cx {
     col: Vec<f32>,
     threads: bool,
+    multiply_adds: std::cell::Cell<usize>,
 }
 
 impl Cx {
@@ -688,7 +703,13 @@ impl Cx {
         Cx {
             col: Vec::new(),
             threads,
+            multiply_adds: std::cell::Cell::new(0),
         }
+    }
+
+    fn count(&self, multiply_adds: usize) {
+        self.multiply_adds
+            .set(self.multiply_adds.get() + multiply_adds);
     }
 }
 
@@ -796,5 +817,22 @@ mod tests {
                 .init(&device);
             assert_same(&trained_like(VelocityNet::Res2NetCbam(net)), 3);
         }
+    }
+
+    /// The engine's own count of a window's FLOP is PyTorch 2.15's `FlopCounterMode` count of
+    /// `benches/reference.py`'s modules (75,938,816 and 423,066,976), the figure the benchmarks'
+    /// fraction of the FMA limit divides by.
+    #[test]
+    fn the_engine_counts_a_windows_flop_as_pytorch_does() {
+        let device = inference_device();
+        let ronin = VelocityNet::RoninResNet(RoninResNetConfig::new().init(&device)).fold();
+        let paper = VelocityNet::Res2NetCbam(Res2NetCbamConfig::new().init(&device)).fold();
+        let count = |net: VelocityNet| FastNet::new(&net, Options::default()).flops_per_window(200);
+        assert_eq!(count(ronin.clone()), Some(75_938_816));
+        assert_eq!(count(paper), Some(423_066_976));
+        assert_eq!(
+            FastNet::for_runner(ronin, Runner::Burn, Precision::F32).flops_per_window(200),
+            None
+        );
     }
 }

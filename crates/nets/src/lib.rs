@@ -18,7 +18,7 @@ pub mod train;
 pub mod weights;
 
 use burn::prelude::*;
-pub use inertial_odometry_kernel::sgemm;
+pub use inertial_odometry_kernel::{limit, sgemm};
 
 pub use ionet::{IoNet, IoNetConfig};
 pub use lstm::{RoninLstm, RoninLstmConfig};
