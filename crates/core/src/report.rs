@@ -347,6 +347,7 @@ pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
                 Score::Waypoints(m) => {
                     o.insert("fixes".into(), json!(m.fixes));
                     o.insert("fitted_fixes".into(), json!(m.fitted));
+                    o.insert("yaw_misfit_deg".into(), number(m.yaw_misfit.to_degrees()));
                     (m.length, m.gt_length, m.duration)
                 }
             };
@@ -434,6 +435,7 @@ mod tests {
                 ate_walk: ate / 2.0,
                 leg_error: 1.0,
                 fitted: 2,
+                yaw_misfit: 0.05,
                 distance_ratio: ratio,
                 length: 10.0 * ratio,
                 gt_length: 10.0,
@@ -467,6 +469,8 @@ mod tests {
         assert_eq!(j["bags"][1]["ground_truth"], "waypoints");
         assert_eq!(j["bags"][1]["waypoint_ate"], 4.0);
         assert_eq!(j["bags"][1]["fixes"], 6);
+        let misfit = j["bags"][1]["yaw_misfit_deg"].as_f64().unwrap();
+        assert!((misfit - 0.05f64.to_degrees()).abs() < 1e-3, "{misfit}");
         let s = &j["summary"][1];
         assert_eq!(s["ground_truth"], "waypoints");
         assert_eq!(s["distance_ratio_median"], 1.0);

@@ -42,6 +42,9 @@ pub struct WaypointMetrics {
     pub leg_error: f64,
     /// Fixes after the first that the early yaw was fitted to.
     pub fitted: usize,
+    /// The early yaw less the whole-walk yaw, rad in (-pi, pi]: the part of `ate` over
+    /// `ate_walk` that comes from the first legs' heading.
+    pub yaw_misfit: f64,
     /// Estimated path length between the first and last fix over the true one (the sum of the
     /// straight legs).
     pub distance_ratio: f64,
@@ -98,6 +101,7 @@ pub fn score(fixes: &[Fix], fit: Fit) -> Result<(WaypointMetrics, Vec<Frame>), E
     let fitted = fit.legs.max(1).max(far).min(fixes.len() - 1);
     let early = Rotation2::new(fit_yaw(fixes[1..=fitted].iter().map(relative)));
     let walk = Rotation2::new(fit_yaw(fixes.iter().map(relative)));
+    let yaw_misfit = (early * walk.inverse()).angle();
     let rms = |r: &Rotation2<f64>| {
         let sum: f64 = fixes
             .iter()
@@ -134,6 +138,7 @@ pub fn score(fixes: &[Fix], fit: Fit) -> Result<(WaypointMetrics, Vec<Frame>), E
             ate_walk: rms(&walk),
             leg_error,
             fitted,
+            yaw_misfit,
             distance_ratio: length / gt_length,
             length,
             gt_length,
@@ -386,6 +391,7 @@ mod tests {
             "{m:?}"
         );
         assert!((m.distance_ratio - 1.0).abs() < 1e-9, "{m:?}");
+        assert!(m.yaw_misfit.abs() < 1e-9, "{m:?}");
         assert!((m.gt_length - 30.0).abs() < 1e-12);
         assert_eq!(m.fixes, 6);
         assert!((m.duration - 24.0).abs() < 1e-12);
@@ -423,6 +429,8 @@ mod tests {
             .sum::<f64>();
         assert!((m.ate - (expected / 6.0).sqrt()).abs() < 1e-9, "{m:?}");
         assert!(m.ate_walk < m.ate, "{m:?}");
+        // The early yaw turns back the full 0.1 rad, the walk's only part of it.
+        assert!(-0.1 < m.yaw_misfit && m.yaw_misfit < -0.01, "{m:?}");
         assert!((frames[2].estimate - frames[2].truth).norm() < 1e-9);
         // The legs' lengths are unchanged, so the path length is too.
         assert!((m.distance_ratio - 1.0).abs() < 1e-9);

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The paper's baselines trained as the shipped RoNIN-LSTM was (issue 20), in runs that outlast a
+# session: each run lives in models/training/RUN, and this script resumes it from the checkpoint
+# there when there is one. Ctrl-C (or SIGINT) stops it with a checkpoint; commit the run folder
+# (its epochs/ stay out of git) and the next session goes on from it.
+#
+#   bash scripts/train-baselines.sh RUN        RUN: ronin-tcn, ionet (from random weights, 59
+#                                              epochs), ronin-tcn-legs, ionet-legs (then the
+#                                              ILC-legs fine-tune from the first run's best)
+#
+# One thread a run (two runs fit the 2-core machines side by side). The log is
+# models/training/RUN/train.log; the best weights, models/training/RUN/NETWORK.bpk, ship by a
+# copy into models/ (docs/networks.md).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+run=${1:-}
+recipe=(--augment-tilt 3 --augment-clip 0.3 --epoch-windows 6400 --val-stride 40 --keep-epochs
+  --adam-epsilon 1e-8)
+legs=(--waypoint-train-dir ../shared/data/ilc/train --waypoint-val-dir ../shared/data/ilc/val
+  --lr 1e-4 --epochs 12 --patience 3 --seed 9)
+ionet=(--heading-weight 1 --canonical-yaw)
+case "$run" in
+  ronin-tcn) args=(--network ronin-tcn --seed 8 --epochs 59) ;;
+  ionet) args=(--network ionet --seed 8 --epochs 59 "${ionet[@]}") ;;
+  ronin-tcn-legs) args=(--network ronin-tcn --init models/training/ronin-tcn/ronin-tcn.bpk "${legs[@]}") ;;
+  ionet-legs) args=(--network ionet --init models/training/ionet/ionet.bpk "${legs[@]}" "${ionet[@]}") ;;
+  *) echo "usage: bash scripts/train-baselines.sh ronin-tcn|ionet|ronin-tcn-legs|ionet-legs" >&2; exit 2 ;;
+esac
+out=models/training/$run
+resume=()
+[ -f "$out/checkpoint.json" ] && resume=(--resume)
+cargo build --release --locked
+RAYON_NUM_THREADS=1 exec target/release/inertial_odometry train "${args[@]}" "${recipe[@]}" \
+  --out "$out" "${resume[@]}"
