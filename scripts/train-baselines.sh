@@ -16,16 +16,16 @@ cd "$(dirname "$0")/.."
 run=${1:-}
 recipe=(--augment-tilt 3 --augment-clip 0.3 --epoch-windows 6400 --val-stride 40 --keep-epochs
   --adam-epsilon 1e-8)
-legs=(--waypoint-train-dir ../shared/data/ilc/train --waypoint-val-dir ../shared/data/ilc/val
-  --lr 1e-4 --epochs 12 --patience 3 --seed 9)
-ionet=(--heading-weight 1 --canonical-yaw)
 case "$run" in
-  ronin-tcn) args=(--network ronin-tcn --seed 8 --epochs 59) ;;
-  ionet) args=(--network ionet --seed 8 --epochs 59 "${ionet[@]}") ;;
-  ronin-tcn-legs) args=(--network ronin-tcn --init models/training/ronin-tcn/ronin-tcn.bpk "${legs[@]}") ;;
-  ionet-legs) args=(--network ionet --init models/training/ionet/ionet.bpk "${legs[@]}" "${ionet[@]}") ;;
+  ronin-tcn | ionet) net=$run; args=(--seed 8 --epochs 59) ;;
+  ronin-tcn-legs | ionet-legs)
+    net=${run%-legs}
+    args=(--init "models/training/$net/$net.bpk" --waypoint-train-dir ../shared/data/ilc/train
+      --waypoint-val-dir ../shared/data/ilc/val --lr 1e-4 --epochs 12 --patience 3 --seed 9) ;;
   *) echo "usage: bash scripts/train-baselines.sh ronin-tcn|ionet|ronin-tcn-legs|ionet-legs" >&2; exit 2 ;;
 esac
+args=(--network "$net" "${args[@]}")
+[ "$net" = ionet ] && args+=(--heading-weight 1 --canonical-yaw)
 out=models/training/$run
 resume=()
 [ -f "$out/checkpoint.json" ] && resume=(--resume)
