@@ -12,7 +12,8 @@ inertial_odometry:
       max_gap: 0.25       # s; a longer hole in IMU stamps restarts the window, position holds
       batch: 1            # windows per network call (replay/eval use --batch, default 64)
       # Orientation: message (the Imu's; samples without one dropped), ahrs (the built-in 6-axis
-      # AHRS always) or auto (the message's until one says it has none, then the AHRS).
+      # AHRS always) or auto (the AHRS for the first 3 s while the message's may be settling, then
+      # the message's in the AHRS's yaw until one says it has none, then the AHRS).
       orientation_source: auto
     pdr:
       step_length: 0.67   # m per step (the paper's baseline)

@@ -109,3 +109,72 @@ fn orientation_source_ahrs_ignores_the_message_orientation() {
     assert!(with_ahrs < 1.5 * with_rv, "{with_ahrs} against {with_rv}");
     assert!(with_ahrs != with_rv, "the AHRS made no difference");
 }
+
+/// The shipped mall walk, whose orientation (x-io Fusion, started at the identity) settles in its
+/// first seconds: `auto` orients those 3 s by the AHRS, then follows the message's orientation
+/// turned by one fixed yaw, so the two runs differ after the hand-over by that yaw alone.
+#[test]
+fn auto_holds_the_ahrs_for_the_first_3_s_then_follows_the_message_at_a_fixed_yaw() {
+    use inertial_odometry::align::yaw;
+    use inertial_odometry::params::Params;
+    use inertial_odometry::pipeline::OrientationSource;
+    use inertial_odometry::velocity::Method;
+    use nalgebra::Vector3;
+
+    let bag = Bag::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk")).unwrap();
+    let run = |source| {
+        let mut params = Params::default();
+        params.pipeline.orientation_source = source;
+        inertial_odometry::replay::replay(
+            &bag,
+            &inertial_odometry::bag::Topics::default(),
+            params.setup(&[Method::Pdr.into()]).unwrap(),
+            &common::keep_estimates(),
+            None,
+            &mut |_| std::ops::ControlFlow::Continue(()),
+        )
+        .unwrap()
+    };
+    let (auto, message) = (
+        run(OrientationSource::Auto),
+        run(OrientationSource::Message),
+    );
+    let stamps: Vec<i64> = bag
+        .messages()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic() == "/imu")
+        .map(|m| Imu::from_cdr(&m.data).unwrap().header.stamp.to_nanos())
+        .collect();
+    let settled_ns = stamps[0] + 3_000_000_000;
+    let settling = stamps.iter().filter(|&&t| t < settled_ns).count() as u64;
+    assert_eq!(auto.counters.ahrs, settling);
+    assert_eq!(message.counters.ahrs, 0);
+    // About 50 Hz.
+    assert!((140..=160).contains(&settling), "{settling}");
+
+    let (a, m) = (&auto.runs[0].estimates, &message.runs[0].estimates);
+    assert_eq!(a.len(), m.len());
+    let turns: Vec<f64> = a
+        .iter()
+        .zip(m)
+        // Past the grid samples interpolated across the hand-over.
+        .filter(|(e, _)| e.stamp_ns > settled_ns + 100_000_000)
+        .map(|(a, m)| {
+            let d = a.orientation * m.orientation.inverse();
+            // A turn about the vertical alone: the up axis stays where it was.
+            assert!((d * Vector3::z() - Vector3::z()).norm() < 1e-9);
+            yaw(&d)
+        })
+        .collect();
+    assert!(turns.len() > 900);
+    let spread = turns
+        .iter()
+        .map(|t| (t - turns[0]).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        spread < 1e-9,
+        "the yaw between the runs moves by {spread} rad"
+    );
+    // The message's filter was still settling: the hand-over's turn is not nothing.
+    assert!(turns[0].abs() > 1e-3, "{}", turns[0]);
+}

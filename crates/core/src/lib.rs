@@ -12,6 +12,7 @@ pub mod eval;
 pub mod imu;
 pub mod integrate;
 pub mod msgs;
+pub mod orientation;
 pub mod output;
 pub mod pdr;
 pub mod pipeline;

@@ -6,10 +6,11 @@ use std::collections::VecDeque;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::ahrs::{Ahrs, AhrsConfig};
 use crate::align::AlignedSample;
 use crate::imu::{GRAVITY, ImuSample};
 use crate::integrate::Integrator;
+pub use crate::orientation::OrientationSource;
+use crate::orientation::Orienter;
 use crate::resample::{Continuity, Resampler, Window, Windower};
 use crate::velocity::VelocitySource;
 
@@ -29,19 +30,6 @@ pub struct PipelineConfig {
     pub batch: usize,
     /// Where each sample's orientation comes from.
     pub orientation_source: OrientationSource,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum OrientationSource {
-    /// The message's orientation; samples without one are dropped.
-    Message,
-    /// Always the built-in 6-axis AHRS (gyro + accelerometer).
-    Ahrs,
-    /// The message's orientation until a message says it has none (`orientation_covariance[0]
-    /// == -1`, or a zero quaternion); from then on the AHRS, which runs all along so it has
-    /// settled by then.
-    Auto,
 }
 
 impl Default for PipelineConfig {
@@ -156,10 +144,7 @@ pub struct Pipeline {
     source: Box<dyn VelocitySource>,
     integrator: Integrator,
     counters: Counters,
-    orientation_source: OrientationSource,
-    ahrs: Ahrs,
-    /// `auto` has met a message without orientation: the AHRS orients everything from then on.
-    ahrs_only: bool,
+    orienter: Orienter,
     last_accel: Option<Vector3<f64>>,
     grid: Vec<AlignedSample>,
     window: usize,
@@ -202,9 +187,7 @@ impl Pipeline {
             windower: Windower::new(config.window, config.stride),
             integrator: Integrator::default(),
             counters: Counters::default(),
-            orientation_source: config.orientation_source,
-            ahrs: Ahrs::new(&AhrsConfig::default(), config.max_gap),
-            ahrs_only: config.orientation_source == OrientationSource::Ahrs,
+            orienter: Orienter::new(config.orientation_source, config.max_gap),
             last_accel: None,
             grid: Vec::new(),
             window: config.window,
@@ -284,28 +267,10 @@ impl Pipeline {
         if !sample.is_finite() {
             return Outcome::DroppedNonFinite;
         }
-        let estimated = match self.orientation_source {
-            OrientationSource::Message => None,
-            _ => self
-                .ahrs
-                .update(sample.stamp_ns, &sample.gyro, &sample.accel),
-        };
-        if self.orientation_source == OrientationSource::Auto && sample.orientation.is_none() {
-            if !self.ahrs_only {
-                log::warn!(
-                    "IMU messages carry no orientation: using the built-in AHRS from now on"
-                );
-            }
-            self.ahrs_only = true;
-        }
-        let orientation = if self.ahrs_only {
-            estimated
-        } else {
-            sample.orientation
-        };
-        let Some(orientation) = orientation else {
+        let Some(oriented) = self.orienter.orient(sample) else {
             return Outcome::DroppedNoOrientation;
         };
+        let orientation = oriented.orientation;
         let aligned = AlignedSample::new(sample.stamp_ns, sample.gyro, sample.accel, orientation);
         let outcome = match self.resampler.push(aligned, &mut self.grid) {
             Err(_) => return Outcome::DroppedOutOfOrder,
@@ -313,7 +278,7 @@ impl Pipeline {
             Ok(Continuity::Gap { seconds }) => Outcome::AcceptedAfterGap(seconds),
             Ok(Continuity::ClockJump { seconds }) => Outcome::AcceptedAfterClockJump(seconds),
         };
-        if self.ahrs_only {
+        if oriented.by_ahrs {
             self.counters.ahrs += 1;
         }
         if self
@@ -552,20 +517,23 @@ mod tests {
     }
 
     #[test]
-    fn auto_turns_to_the_ahrs_at_the_first_message_without_orientation() {
+    fn samples_oriented_by_the_ahrs_are_counted() {
         let mut p = pipeline();
         let mut out = Vec::new();
-        let tilted = UnitQuaternion::from_euler_angles(0.3, 0.0, 0.0);
-        let mut s = sample(0);
-        s.orientation = Some(tilted);
-        assert_eq!(p.push(&s, &mut out), Outcome::Accepted);
-        let mut blind = sample(5_000_000);
+        // 4 s with orientation: the first 3 s (600 samples) while the message's settles.
+        for i in 0..800 {
+            assert_eq!(p.push(&sample(i * 5_000_000), &mut out), Outcome::Accepted);
+        }
+        let mut blind = sample(800 * 5_000_000);
         blind.orientation = None;
         assert_eq!(p.push(&blind, &mut out), Outcome::Accepted);
         // From now on even messages with an orientation are oriented by the AHRS (one frame).
-        assert_eq!(p.push(&sample(10_000_000), &mut out), Outcome::Accepted);
+        assert_eq!(
+            p.push(&sample(801 * 5_000_000), &mut out),
+            Outcome::Accepted
+        );
         let c = p.counters();
-        assert_eq!((c.accepted, c.ahrs, c.dropped()), (3, 2, 0));
+        assert_eq!((c.accepted, c.ahrs, c.dropped()), (802, 602, 0));
     }
 
     #[test]

@@ -6,6 +6,8 @@
 
 use std::collections::VecDeque;
 
+use nalgebra::UnitQuaternion;
+
 use crate::align::AlignedSample;
 
 /// What a pushed sample did to the stream.
@@ -92,10 +94,14 @@ impl Resampler {
                 stamp_ns: self.next_ns,
                 gyro: a.gyro.lerp(&s.gyro, f),
                 accel: a.accel.lerp(&s.accel, f),
+                // Renormalised: between close orientations slerp's weights come from acos and
+                // sqrt of a dot product near 1, which leaves its result off unit by up to 1e-9.
                 orientation: a
                     .orientation
                     .try_slerp(&s.orientation, f, 1e-12)
-                    .unwrap_or(s.orientation),
+                    .map_or(s.orientation, |q| {
+                        UnitQuaternion::new_normalize(q.into_inner())
+                    }),
             });
             self.next_ns += self.period_ns;
         }
@@ -220,6 +226,15 @@ mod tests {
         r.push(sample(10_000_000, 0.0, 0.2), &mut out).unwrap();
         assert_eq!(out.len(), 3);
         assert!((crate::align::yaw(&out[1].orientation) - 0.1).abs() < 1e-12);
+        // Between close orientations too the result is a rotation (unit to rounding).
+        for step in 1..200 {
+            let t = 10_000_000 * (step + 1);
+            r.push(sample(t, 0.3, 0.2 + step as f64 * 3e-4), &mut out)
+                .unwrap();
+        }
+        for s in &out {
+            assert!((s.orientation.quaternion().norm() - 1.0).abs() < 1e-14);
+        }
     }
 
     #[test]

@@ -18,6 +18,7 @@ use inertial_odometry_core::bag::{Bag, BagError, GROUND_TRUTH_MAX_GAP, Sample, S
 use inertial_odometry_core::eval::{GroundTruth, GtPose};
 use inertial_odometry_core::imu::GRAVITY;
 use inertial_odometry_core::integrate::Integrator;
+use inertial_odometry_core::orientation::Orienter;
 use inertial_odometry_core::pipeline::{Estimate, PipelineConfig};
 use inertial_odometry_core::resample::Resampler;
 
@@ -65,16 +66,21 @@ impl Sequence {
     pub fn load(path: &Path, topics: &Topics, config: &PipelineConfig) -> Result<Self, BagError> {
         let bag = Bag::open(path)?;
         let mut resampler = Resampler::new(config.rate_hz, config.max_gap);
+        let mut orienter = Orienter::new(config.orientation_source, config.max_gap);
         let mut samples = Vec::new();
         let mut poses: Vec<GtPose> = Vec::new();
         let mut stream = Samples::new(&bag, topics)?;
         for item in stream.by_ref() {
             match item? {
                 Sample::Imu(s) => {
-                    let Some(q) = s.orientation.filter(|_| s.is_finite()) else {
+                    // Non-finite samples are dropped before the AHRS sees them, as in the pipeline.
+                    let Some(q) = Some(&s)
+                        .filter(|s| s.is_finite())
+                        .and_then(|s| orienter.orient(s))
+                    else {
                         continue;
                     };
-                    let aligned = AlignedSample::new(s.stamp_ns, s.gyro, s.accel, q);
+                    let aligned = AlignedSample::new(s.stamp_ns, s.gyro, s.accel, q.orientation);
                     // Out-of-order samples are dropped as in the pipeline; windows spanning a
                     // restart after a hole are excluded by their duration (`target`).
                     let _ = resampler.push(aligned, &mut samples);
