@@ -87,9 +87,16 @@ pub fn replay_default(
     bag: &inertial_odometry::bag::Bag,
     method: inertial_odometry::velocity::Method,
 ) -> inertial_odometry::replay::ReplayResult {
-    let setup = inertial_odometry::params::Params::default()
-        .setup(&[method.into()])
-        .expect("build the source");
+    replay_with(bag, &inertial_odometry::params::Params::default(), method)
+}
+
+/// [`replay_default`] with other parameters.
+pub fn replay_with(
+    bag: &inertial_odometry::bag::Bag,
+    params: &inertial_odometry::params::Params,
+    method: inertial_odometry::velocity::Method,
+) -> inertial_odometry::replay::ReplayResult {
+    let setup = params.setup(&[method.into()]).expect("build the source");
     inertial_odometry::replay::replay(
         bag,
         &inertial_odometry::bag::Topics::default(),

@@ -125,15 +125,7 @@ fn auto_holds_the_ahrs_for_the_first_3_s_then_follows_the_message_at_a_fixed_yaw
     let run = |source| {
         let mut params = Params::default();
         params.pipeline.orientation_source = source;
-        inertial_odometry::replay::replay(
-            &bag,
-            &inertial_odometry::bag::Topics::default(),
-            params.setup(&[Method::Pdr.into()]).unwrap(),
-            &common::keep_estimates(),
-            None,
-            &mut |_| std::ops::ControlFlow::Continue(()),
-        )
-        .unwrap()
+        common::replay_with(&bag, &params, Method::Pdr)
     };
     let (auto, message) = (
         run(OrientationSource::Auto),

@@ -270,8 +270,12 @@ impl Pipeline {
         let Some(oriented) = self.orienter.orient(sample) else {
             return Outcome::DroppedNoOrientation;
         };
-        let orientation = oriented.orientation;
-        let aligned = AlignedSample::new(sample.stamp_ns, sample.gyro, sample.accel, orientation);
+        let aligned = AlignedSample::new(
+            sample.stamp_ns,
+            sample.gyro,
+            sample.accel,
+            oriented.orientation,
+        );
         let outcome = match self.resampler.push(aligned, &mut self.grid) {
             Err(_) => return Outcome::DroppedOutOfOrder,
             Ok(Continuity::Continuous) => Outcome::Accepted,

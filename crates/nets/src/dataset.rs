@@ -74,10 +74,10 @@ impl Sequence {
             match item? {
                 Sample::Imu(s) => {
                     // Non-finite samples are dropped before the AHRS sees them, as in the pipeline.
-                    let Some(q) = Some(&s)
-                        .filter(|s| s.is_finite())
-                        .and_then(|s| orienter.orient(s))
-                    else {
+                    if !s.is_finite() {
+                        continue;
+                    }
+                    let Some(q) = orienter.orient(&s) else {
                         continue;
                     };
                     let aligned = AlignedSample::new(s.stamp_ns, s.gyro, s.accel, q.orientation);
