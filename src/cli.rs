@@ -14,21 +14,21 @@ use crate::eval::{EvalConfig, EvalError, GroundTruthKind, tum};
 use crate::import::{self, ImportError, Recording};
 use crate::nets::sgemm::Precision;
 use crate::nets::source::{Inference, Runner, YawMode};
-use crate::nets::weights::Architecture;
-use crate::nets::weights::WeightsError;
+use crate::nets::weights::{Architecture, WeightsError, load_info};
 use crate::nets::{CbamPlacement, TrainDevice};
 use crate::node::environment::Environment;
 use crate::node::{self, NodeError};
 use crate::params::{DEFAULT_NODE_NAME, Params, ParamsError};
 use crate::plot::{self, PlotError};
 use crate::replay::{OutputOptions, ReplayError, ReplayResult, Scoring, replay};
-use crate::report::{self, Row};
+use crate::report::{self, Row, Variant};
 use crate::ros_args::RosArgs;
 use crate::sim::carry::{CarryMode, UnknownCarryMode};
 use crate::sim::walker::WalkerConfig;
 use crate::sim::{SimConfig, SimError};
+use crate::sources::WeightsPaths;
 use crate::train::{BlendValidation, TrainConfig, TrainError, blend, train};
-use crate::velocity::{MethodSpec, MethodSpecError, UnknownMethod};
+use crate::velocity::{Method, MethodSpec, MethodSpecError, UnknownMethod};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -481,10 +481,15 @@ fn spinner(message: String) -> ProgressBar {
     bar
 }
 
-fn emit(rows: &[Row], config: &EvalConfig, common: &Common) -> Result<(), CliError> {
-    print!("{}", report::text(rows, config));
+fn emit(
+    rows: &[Row],
+    config: &EvalConfig,
+    common: &Common,
+    variants: &[Variant],
+) -> Result<(), CliError> {
+    print!("{}", report::text(rows, config, variants));
     if let Some(path) = &common.json {
-        let text = serde_json::to_string_pretty(&report::json(rows, config))
+        let text = serde_json::to_string_pretty(&report::json(rows, config, variants))
             .unwrap_or_else(|_| "{}".into());
         write_file(path, &text)?;
         eprintln!("wrote {}", path.display());
@@ -537,7 +542,7 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     let (interrupted, stopped) = (result.interrupted, result.stopped.take());
     let rows = score(result, &args.common)?;
     if !rows.is_empty() {
-        emit(&rows, &scoring.config, &args.common)?;
+        emit(&rows, &scoring.config, &args.common, &[])?;
     }
     if interrupted {
         return Err(CliError::Interrupted);
@@ -567,9 +572,27 @@ fn checked(flag: &AtomicBool) -> ControlFlow<()> {
     }
 }
 
+/// The paper network's runs among `methods`, each with the CBAM placement its weights record.
+fn variants(methods: &[MethodSpec], weights: &WeightsPaths) -> Result<Vec<Variant>, CliError> {
+    let mut out = Vec::new();
+    for spec in methods.iter().filter(|s| s.method == Method::Res2netCbam) {
+        let Some(path) = weights.of(spec) else {
+            continue;
+        };
+        if let Architecture::Res2netCbam(c) = load_info(&path)?.architecture {
+            out.push(Variant {
+                method: spec.to_string(),
+                placement: c.cbam.to_string(),
+            });
+        }
+    }
+    Ok(out)
+}
+
 pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     let params = params(&args.common, ros)?;
     let methods = parse_methods(&args.method)?;
+    let variants = variants(&methods, &params.weights)?;
     let scoring = scoring(&args.common)?;
     let bags = find_bags(&args.dir)?;
     if bags.is_empty() {
@@ -626,7 +649,7 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         }
         rows.extend(score(r, &args.common)?);
     }
-    emit(&rows, &scoring.config, &args.common)?;
+    emit(&rows, &scoring.config, &args.common, &variants)?;
     if let Some(path) = &args.velocity_error {
         let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
         let value = report::velocity_errors(&rows, &format!("inertial_odometry {command}"));

@@ -10,7 +10,7 @@ use crate::nets::weights::WeightsError;
 use crate::pdr::{Pdr, PdrConfig};
 use crate::velocity::{Method, MethodSpec, VelocitySource, Zero};
 
-/// Builds `spec`'s method; a network loads the weights it names, or else those `weights` name.
+/// Builds `spec`'s method; a network loads the weights [`WeightsPaths::of`] finds for it.
 pub fn build(
     spec: &MethodSpec,
     pdr: &PdrConfig,
@@ -18,24 +18,17 @@ pub fn build(
     weights: &WeightsPaths,
     inference: Inference,
 ) -> Result<Box<dyn VelocitySource>, WeightsError> {
-    let method = spec.method;
-    let network = |path: &Path| -> Result<Box<dyn VelocitySource>, WeightsError> {
-        let path = spec.weights.as_deref().unwrap_or(path);
-        Ok(Box::new(NetworkSource::load(
-            &weights.resolve(path),
-            method.name(),
+    if let Some(path) = weights.of(spec) {
+        return Ok(Box::new(NetworkSource::load(
+            &path,
+            spec.method.name(),
             inference,
-        )?))
-    };
-    match method {
-        Method::Zero => Ok(Box::new(Zero)),
-        Method::Pdr => Ok(Box::new(Pdr::new(pdr.clone(), rate_hz))),
-        Method::RoninResnet => network(&weights.ronin_resnet),
-        Method::Res2netCbam => network(&weights.res2net_cbam),
-        Method::RoninLstm => network(&weights.ronin_lstm),
-        Method::RoninTcn => network(&weights.ronin_tcn),
-        Method::Ionet => network(&weights.ionet),
+        )?));
     }
+    Ok(match spec.method {
+        Method::Pdr => Box::new(Pdr::new(pdr.clone(), rate_hz)),
+        _ => Box::new(Zero),
+    })
 }
 
 /// Where the networks' weights are (`weights:` in the parameters).
@@ -66,6 +59,20 @@ impl Default for WeightsPaths {
 pub const HOME_VARIABLE: &str = "INERTIAL_ODOMETRY_HOME";
 
 impl WeightsPaths {
+    /// The weights `spec` runs on, resolved: the file it names, or else this table's for its
+    /// network. None for a method without weights.
+    pub fn of(&self, spec: &MethodSpec) -> Option<PathBuf> {
+        let shipped = match spec.method {
+            Method::Zero | Method::Pdr => return None,
+            Method::RoninResnet => &self.ronin_resnet,
+            Method::Res2netCbam => &self.res2net_cbam,
+            Method::RoninLstm => &self.ronin_lstm,
+            Method::RoninTcn => &self.ronin_tcn,
+            Method::Ionet => &self.ionet,
+        };
+        Some(self.resolve(spec.weights.as_deref().unwrap_or(shipped)))
+    }
+
     /// A relative path is looked for under each of [`WeightsPaths::roots`] in turn; the first
     /// that holds it wins. Unfound, it stays relative, and loading it names it as given.
     pub fn resolve(&self, p: &Path) -> PathBuf {

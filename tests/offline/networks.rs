@@ -536,3 +536,46 @@ fn sequence_networks_replay_and_blend() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// `eval` over paper networks placed differently prints the Table I ablation, each run labelled
+/// with the placement its weights record.
+#[test]
+fn eval_ranks_the_paper_networks_cbam_placements() {
+    let dir = tempfile::tempdir().unwrap();
+    let placed = |p: &str| {
+        let path = dir.path().join(format!("{p}.bpk"));
+        let config = Res2NetCbamConfig::new()
+            .with_layers([1, 1, 1, 1])
+            .with_cbam(p.parse().unwrap());
+        save_random(Architecture::Res2netCbam(config), &path);
+        format!("res2net-cbam@{}", path.display())
+    };
+    let (p1, p3) = (placed("p1"), placed("p3"));
+    let params = params_file(dir.path(), Path::new("unused.bpk"), Path::new("unused.bpk"));
+    let demo = common::demo();
+    let o = common::run_ok(&[
+        "eval",
+        demo.to_str().unwrap(),
+        "--method",
+        &format!("pdr,{p1},{p3}"),
+        "--params",
+        params.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    let table = text
+        .split("CBAM placement (Table I")
+        .nth(1)
+        .and_then(|t| t.split("\n\n").next())
+        .unwrap_or_else(|| panic!("no ablation in {text}"));
+    for (placement, label) in [("p1", &p1), ("p3", &p3)] {
+        let line = table
+            .lines()
+            .find(|l| l.starts_with(placement))
+            .unwrap_or_else(|| panic!("no {placement} row in {table}"));
+        assert!(
+            line.contains(label.as_str()) && (line.contains("(1)") || line.contains("(2)")),
+            "{line}"
+        );
+    }
+    assert!(!table.contains("pdr"), "{table}");
+}

@@ -12,6 +12,14 @@ pub struct Row {
     pub metrics: Score,
 }
 
+/// A paper-network variant among the methods: its method label and where its first CBAM sits.
+/// Two or more get the Table I ablation under each summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variant {
+    pub method: String,
+    pub placement: String,
+}
+
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
@@ -117,7 +125,7 @@ fn by_kind(rows: &[Row]) -> [(Kind, Vec<Row>); 2] {
 }
 
 /// One table per kind of ground truth present, each with its summary.
-pub fn text(rows: &[Row], config: &EvalConfig) -> String {
+pub fn text(rows: &[Row], config: &EvalConfig, variants: &[Variant]) -> String {
     let short = short_key(config);
     let mut out = String::new();
     for (kind, rows) in by_kind(rows) {
@@ -127,7 +135,7 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
         if !out.is_empty() {
             out.push('\n');
         }
-        out.push_str(&table(&rows, kind, &short, config));
+        out.push_str(&table(&rows, kind, &short, config, variants));
     }
     if out.is_empty() {
         out = format!("{:<3}  {:<12}\n", "bag", "method");
@@ -135,7 +143,13 @@ pub fn text(rows: &[Row], config: &EvalConfig) -> String {
     out
 }
 
-fn table(rows: &[Row], kind: Kind, short: &str, config: &EvalConfig) -> String {
+fn table(
+    rows: &[Row],
+    kind: Kind,
+    short: &str,
+    config: &EvalConfig,
+    variants: &[Variant],
+) -> String {
     let columns = kind.columns(short);
     let width = rows.iter().map(|r| r.bag.len()).max().unwrap_or(3).max(3);
     let mw = method_width(rows);
@@ -184,6 +198,7 @@ fn table(rows: &[Row], kind: Kind, short: &str, config: &EvalConfig) -> String {
         out.push('\n');
     }
     out.push_str(&improvement(rows, &columns));
+    out.push_str(&ablation(rows, &columns, variants));
     if kind == Kind::Dense {
         out.push_str(&calibration(rows));
     }
@@ -274,6 +289,15 @@ pub fn velocity_errors(rows: &[Row], command: &str) -> Value {
     })
 }
 
+/// The columns where lower is better, with their index and short label.
+fn labelled(columns: &[(String, String, Option<String>)]) -> Vec<(usize, &str)> {
+    columns
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, _, l))| l.as_deref().map(|l| (i, l)))
+        .collect()
+}
+
 /// The paper's Table II comparison: how much lower the paper network's mean errors are than
 /// each other method's, in percent (positive = better).
 fn improvement(rows: &[Row], columns: &[(String, String, Option<String>)]) -> String {
@@ -282,11 +306,7 @@ fn improvement(rows: &[Row], columns: &[(String, String, Option<String>)]) -> St
     if !all.contains(&PAPER) || all.len() < 2 {
         return String::new();
     }
-    let labelled: Vec<(usize, &str)> = columns
-        .iter()
-        .enumerate()
-        .filter_map(|(i, (_, _, l))| l.as_deref().map(|l| (i, l)))
-        .collect();
+    let labelled = labelled(columns);
     let mw = method_width(rows);
     let mut out = format!("\n{PAPER} improvement over (mean, %)\n{:<mw$}", "baseline");
     for (_, h) in &labelled {
@@ -299,6 +319,53 @@ fn improvement(rows: &[Row], columns: &[(String, String, Option<String>)]) -> St
             let base = mean(&values(rows, method, i));
             let ours = mean(&values(rows, PAPER, i));
             out.push_str(&format!("  {:>9.1}%", (base - ours) / base * 100.0));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// The paper's Table I: each placement's mean errors, ranked per column (1 = lowest), for the
+/// variants scored on these rows.
+fn ablation(
+    rows: &[Row],
+    columns: &[(String, String, Option<String>)],
+    variants: &[Variant],
+) -> String {
+    let present = methods(rows);
+    let scored: Vec<&Variant> = variants
+        .iter()
+        .filter(|v| present.contains(&v.method.as_str()))
+        .collect();
+    if scored.len() < 2 {
+        return String::new();
+    }
+    let labelled = labelled(columns);
+    let means: Vec<Vec<f64>> = scored
+        .iter()
+        .map(|v| {
+            labelled
+                .iter()
+                .map(|&(i, _)| mean(&values(rows, &v.method, i)))
+                .collect()
+        })
+        .collect();
+    let mw = method_width(rows);
+    let mut out = format!(
+        "
+CBAM placement (Table I; mean, rank 1 = lowest)
+{:<9}  {:<mw$}",
+        "placement", "method"
+    );
+    for (_, h) in &labelled {
+        out.push_str(&format!("  {h:>14}"));
+    }
+    out.push('\n');
+    for (v, m) in scored.iter().zip(&means) {
+        out.push_str(&format!("{:<9}  {:<mw$}", v.placement, v.method));
+        for (c, x) in m.iter().enumerate() {
+            let rank = 1 + means.iter().filter(|o| o[c] < *x).count();
+            out.push_str(&format!("  {:>14}", format!("{x:.3} ({rank})")));
         }
         out.push('\n');
     }
@@ -318,7 +385,7 @@ fn number(v: f64) -> Value {
 }
 
 /// Every bag with its kind's columns, and a summary per method and kind of ground truth.
-pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
+pub fn json(rows: &[Row], config: &EvalConfig, variants: &[Variant]) -> Value {
     let short = short_key(config);
     let bags: Vec<Value> = rows
         .iter()
@@ -365,6 +432,9 @@ pub fn json(rows: &[Row], config: &EvalConfig) -> Value {
             o.insert("ground_truth".into(), json!(kind_key(kind)));
             let n = rows.iter().filter(|r| r.method == method).count();
             o.insert("bags".into(), json!(n));
+            if let Some(v) = variants.iter().find(|v| v.method == method) {
+                o.insert("cbam_placement".into(), json!(v.placement));
+            }
             for (i, (key, _, _)) in kind.columns(&short).iter().enumerate() {
                 let v = values(&rows, method, i);
                 o.insert(format!("{key}_mean"), number(mean(&v)));
@@ -454,7 +524,7 @@ mod tests {
             waypoint_row("mall1", "res2net-cbam", 2.0, 0.5),
             waypoint_row("mall2", "res2net-cbam", 2.0, 0.6),
         ];
-        let t = text(&rows, &EvalConfig::default());
+        let t = text(&rows, &EvalConfig::default(), &[]);
         assert!(t.contains("summary over 1 bags, dense ground truth"), "{t}");
         assert!(t.contains("summary over 2 bags, waypoint fixes"), "{t}");
         assert!(t.contains("waypoint ATE m"), "{t}");
@@ -465,7 +535,7 @@ mod tests {
             "{t}"
         );
         assert!(t.lines().any(|l| l.contains("60.0%")), "{t}");
-        let j = json(&rows, &EvalConfig::default());
+        let j = json(&rows, &EvalConfig::default(), &[]);
         assert_eq!(j["bags"][1]["ground_truth"], "waypoints");
         assert_eq!(j["bags"][1]["waypoint_ate"], 4.0);
         assert_eq!(j["bags"][1]["fixes"], 6);
@@ -484,7 +554,7 @@ mod tests {
             row("b", "pdr", 2.0),
             row("c", "pdr", 6.0),
         ];
-        let j = json(&rows, &EvalConfig::default());
+        let j = json(&rows, &EvalConfig::default(), &[]);
         let s = &j["summary"][0];
         assert_eq!(s["method"], "pdr");
         assert_eq!(s["ate_mean"], 3.0);
@@ -493,7 +563,7 @@ mod tests {
         assert!(s["vel_rmse_mean"].is_null());
         assert_eq!(s["vel_rmse_window_median"], 0.25);
         assert_eq!(j["bags"][2]["rte"], 12.0);
-        let t = text(&rows, &EvalConfig::default());
+        let t = text(&rows, &EvalConfig::default(), &[]);
         assert!(t.contains("summary over 3 bags"), "{t}");
         assert!(t.contains("3.000 / 2.000"), "{t}");
         assert!(!t.contains("improvement"), "{t}");
@@ -507,7 +577,7 @@ mod tests {
             row("b", "pdr", 6.0),
             row("b", "res2net-cbam", 2.0),
         ];
-        let t = text(&rows, &EvalConfig::default());
+        let t = text(&rows, &EvalConfig::default(), &[]);
         // Mean ATE 5.0 against 1.5: 70 % lower.
         assert!(t.contains("res2net-cbam improvement over"), "{t}");
         assert!(
@@ -515,5 +585,44 @@ mod tests {
                 .any(|l| l.starts_with("pdr") && l.contains("70.0%")),
             "{t}"
         );
+    }
+
+    #[test]
+    fn placements_are_ranked_per_column() {
+        let rows = [
+            row("a", "pdr", 9.0),
+            row("a", "res2net-cbam@p1.bpk", 3.0),
+            row("a", "res2net-cbam@p4.bpk", 2.0),
+            row("b", "res2net-cbam@p1.bpk", 1.0),
+            row("b", "res2net-cbam@p4.bpk", 4.0),
+        ];
+        let variants = [
+            Variant {
+                method: "res2net-cbam@p1.bpk".into(),
+                placement: "p1".into(),
+            },
+            Variant {
+                method: "res2net-cbam@p4.bpk".into(),
+                placement: "p4".into(),
+            },
+        ];
+        let t = text(&rows, &EvalConfig::default(), &variants);
+        assert!(t.contains("CBAM placement (Table I"), "{t}");
+        // p1: ATE mean 2.0, RTE 4.0; p4: 3.0 and 6.0.
+        let line = |p: &str| t.lines().find(|l| l.starts_with(p)).unwrap().to_string();
+        assert!(
+            line("p1 ").contains("2.000 (1)") && line("p1 ").contains("4.000 (1)"),
+            "{t}"
+        );
+        assert!(
+            line("p4 ").contains("3.000 (2)") && line("p4 ").contains("6.000 (2)"),
+            "{t}"
+        );
+        assert!(!line("p1 ").contains("pdr"), "{t}");
+        let j = json(&rows, &EvalConfig::default(), &variants);
+        assert_eq!(j["summary"][1]["cbam_placement"], "p1");
+        assert!(j["summary"][0].get("cbam_placement").is_none());
+        let one = text(&rows, &EvalConfig::default(), &variants[..1]);
+        assert!(!one.contains("CBAM placement"), "{one}");
     }
 }

@@ -33,13 +33,26 @@ impl std::str::FromStr for CbamPlacement {
 
     /// `p1` to `p4`, as the command line's `--cbam` names them.
     fn from_str(name: &str) -> Result<Self, String> {
-        match name {
-            "p1" => Ok(CbamPlacement::P1),
-            "p2" => Ok(CbamPlacement::P2),
-            "p3" => Ok(CbamPlacement::P3),
-            "p4" => Ok(CbamPlacement::P4),
-            other => Err(format!("{other}: use p1, p2, p3 or p4")),
-        }
+        [
+            CbamPlacement::P1,
+            CbamPlacement::P2,
+            CbamPlacement::P3,
+            CbamPlacement::P4,
+        ]
+        .into_iter()
+        .find(|p| p.to_string() == name)
+        .ok_or_else(|| format!("{name}: use p1, p2, p3 or p4"))
+    }
+}
+
+impl std::fmt::Display for CbamPlacement {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CbamPlacement::P1 => "p1",
+            CbamPlacement::P2 => "p2",
+            CbamPlacement::P3 => "p3",
+            CbamPlacement::P4 => "p4",
+        })
     }
 }
 
