@@ -21,6 +21,11 @@ pub fn demo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/demo")
 }
 
+/// The README's first command's bag: a real ILC mall walk (50 s at 50 Hz) with waypoint fixes.
+pub fn mall_walk() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk")
+}
+
 /// One val bag per phone (Nexus 5 ~199 Hz, iPhone 4S ~107 Hz, iPhone 5 ~94 Hz).
 pub fn val_bags() -> Vec<PathBuf> {
     [

@@ -552,10 +552,10 @@ fn eval_ranks_the_paper_networks_cbam_placements() {
     };
     let (p1, p3) = (placed("p1"), placed("p3"));
     let params = params_file(dir.path(), Path::new("unused.bpk"), Path::new("unused.bpk"));
-    let demo = common::demo();
+    let walk = common::mall_walk();
     let o = common::run_ok(&[
         "eval",
-        demo.to_str().unwrap(),
+        walk.to_str().unwrap(),
         "--method",
         &format!("pdr,{p1},{p3}"),
         "--params",

@@ -121,7 +121,7 @@ fn auto_holds_the_ahrs_for_the_first_3_s_then_follows_the_message_at_a_fixed_yaw
     use inertial_odometry::velocity::Method;
     use nalgebra::Vector3;
 
-    let bag = Bag::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk")).unwrap();
+    let bag = Bag::open(&common::mall_walk()).unwrap();
     let run = |source| {
         let mut params = Params::default();
         params.pipeline.orientation_source = source;

@@ -395,7 +395,7 @@ fn a_waypoint_bag_is_scored_at_its_fixes() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("walk-out");
     let json = dir.path().join("walk.json");
-    let bag = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk");
+    let bag = common::mall_walk();
     let o = common::run_ok(&[
         "replay",
         bag.to_str().unwrap(),

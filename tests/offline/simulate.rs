@@ -14,10 +14,6 @@ use nalgebra::Vector3;
 /// The demo bag's command, as bags/README.md documents it (less `--out`).
 const DEMO: &[&str] = &["--seed", "1", "--carry", "texting", "--duration", "120"];
 
-fn demo_bag() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/demo")
-}
-
 fn imu_samples(bag: &Path) -> Vec<ImuSample> {
     let bag = Bag::open(bag).expect("open bag");
     bag.messages()
@@ -136,22 +132,17 @@ fn the_demo_bag_is_the_documented_simulation() {
             .collect()
     };
     let fresh = payloads(&out);
-    let shipped = payloads(&demo_bag());
+    let shipped = payloads(&common::demo());
     assert_eq!(fresh.len(), shipped.len());
     assert!(
         fresh == shipped,
         "bags/demo differs from a fresh simulation"
     );
-    let bytes: u64 = std::fs::read_dir(demo_bag())
+    let bytes: u64 = std::fs::read_dir(common::demo())
         .unwrap()
         .map(|e| e.unwrap().metadata().unwrap().len())
         .sum();
     assert!(bytes < 5_000_000, "bags/demo is {bytes} bytes");
-}
-
-/// The README's first command's bag: a real ILC mall walk with waypoint fixes.
-fn walk_bag() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/mall-walk")
 }
 
 #[test]
@@ -161,7 +152,7 @@ fn the_readme_main_command_scores_every_method_on_the_real_walk() {
     let plots = dir.path().join("plots");
     let out = run_ok(&[
         "eval",
-        walk_bag().to_str().unwrap(),
+        common::mall_walk().to_str().unwrap(),
         "--method",
         "zero,pdr,ronin-resnet,res2net-cbam",
         "--json",
