@@ -9,9 +9,10 @@ use burn::tensor::Distribution;
 use inertial_odometry::nets::weights::{self, Architecture, WeightsInfo};
 use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, inference_device};
 
-fn save_random(arch: Architecture, path: &Path) {
+/// Weights of `arch` drawn at random from `seed`, with no measured error.
+fn save_random(arch: Architecture, path: &Path, seed: u64) {
     let device = inference_device();
-    device.seed(11);
+    device.seed(seed);
     let net = arch.init(&device);
     let info = WeightsInfo {
         architecture: arch,
@@ -73,7 +74,11 @@ fn half_precision_weights_load_back_close_to_the_original() {
 fn missing_or_mismatched_weights_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let ronin = dir.path().join("ronin.bpk");
-    save_random(Architecture::RoninResnet(RoninResNetConfig::new()), &ronin);
+    save_random(
+        Architecture::RoninResnet(RoninResNetConfig::new()),
+        &ronin,
+        11,
+    );
     let bag = common::demo().to_str().unwrap().to_string();
 
     let missing = dir.path().join("nothing.bpk");
@@ -128,6 +133,7 @@ fn a_network_drives_the_same_replay_pipeline() {
     save_random(
         Architecture::Res2netCbam(Res2NetCbamConfig::new().with_layers([1, 1, 1, 1])),
         &paper,
+        11,
     );
     let params = params_file(dir.path(), &paper, &paper);
     let bag = common::demo().to_str().unwrap().to_string();
@@ -407,17 +413,8 @@ fn sequence_networks_replay_and_blend() {
     use inertial_odometry::nets::{IoNetConfig, RoninLstmConfig, RoninTcnConfig};
     let dir = tempfile::tempdir().unwrap();
     let save = |arch: Architecture, name: &str, seed: u64| {
-        let device = inference_device();
-        device.seed(seed);
-        let net = arch.init(&device);
-        let info = WeightsInfo {
-            architecture: arch,
-            training: serde_json::Value::Null,
-            velocity_error: None,
-            canonical_yaw: false,
-        };
         let path = dir.path().join(name);
-        weights::save(&net, &info, &path).unwrap();
+        save_random(arch, &path, seed);
         path
     };
     let lstm = || Architecture::RoninLstm(RoninLstmConfig::new().with_hidden(8).with_layers(1));
@@ -547,7 +544,7 @@ fn eval_ranks_the_paper_networks_cbam_placements() {
         let config = Res2NetCbamConfig::new()
             .with_layers([1, 1, 1, 1])
             .with_cbam(p.parse().unwrap());
-        save_random(Architecture::Res2netCbam(config), &path);
+        save_random(Architecture::Res2netCbam(config), &path, 11);
         format!("res2net-cbam@{}", path.display())
     };
     let (p1, p3) = (placed("p1"), placed("p3"));
