@@ -4,8 +4,9 @@
 # network's (which no 2-core session can repeat four times): 20 epochs x 6,400 windows of
 # tyrex/train with the shipped recipe's augmentations (tilt 3, clip 0.3), lr 1e-3 cut by the
 # plateau schedule after 5 epochs without a better val loss, seed 21. About 80 min a placement on
-# 2 threads (2-core AMD EPYC, AVX2), so a run fits in a session; its checkpoints (~165 MB) stay
-# in runs/ablation/P, outside git, and `--resume` continues it within the session. Finished, the
+# 2 threads (2-core AMD EPYC, AVX2, no AVX-512 or BF16; estimated from the shipped run's epochs),
+# so a run fits in a session; its checkpoints (~165 MB) stay in runs/ablation/P, outside git, and
+# `--resume` continues it within the session. Finished, the
 # run's best weights are scored with `eval` defaults on both val sets, and its log and the two
 # eval JSONs go to models/ablation/ (committed): the figures of Table I. Only the best
 # placement's weights ship (as models/res2net-cbam.bpk, after its ILC-legs fine-tune).
