@@ -26,12 +26,12 @@ cargo build --release --locked
 bin=target/release/inertial_odometry
 RAYON_NUM_THREADS=2 "$bin" train --network res2net-cbam --cbam "$p" --seed 21 --epochs 20 \
   --patience 5 --augment-tilt 3 --augment-clip 0.3 --epoch-windows 6400 --val-stride 40 \
-  --out "$out" "${resume[@]}"
-# Ctrl-C stops train with a checkpoint and exit 0: an unfinished run is not scored.
-if tail -n 1 "$out/train.log" | grep -q '^stopped:'; then
+  --out "$out" "${resume[@]}" || {
+  # Ctrl-C stops train with a checkpoint and exit 130: an unfinished run is not scored.
+  rc=$?
   echo "$p: stopped before epoch 20; run this again to resume it" >&2
-  exit 130
-fi
+  exit $rc
+}
 mkdir -p models/ablation
 cp "$out/train.log" "models/ablation/$p.train.log"
 cp "$out/res2net-cbam.json" "models/ablation/$p.json"

@@ -326,6 +326,8 @@ pub enum CliError {
     Incomplete(usize),
     #[error("interrupted: what was read is scored above and its output finalised")]
     Interrupted,
+    #[error("stopped before the last epoch; the checkpoint in {0} resumes with --resume")]
+    TrainStopped(PathBuf),
 }
 
 /// `--params`, then `--ros-args --params-file`s, then `-p` overrides, as the node takes them.
@@ -800,6 +802,10 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
         },
     )?;
     bar.finish_and_clear();
+    // A stop is a checkpoint, not a finished run: scripts must not score it.
+    if state.epoch < state.config.epochs {
+        return Err(CliError::TrainStopped(args.out.clone()));
+    }
     eprintln!(
         "trained {} epochs in {:.0} s; best weights: {}",
         state.epoch,

@@ -21,7 +21,7 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             match e {
                 // As a shell reports a process ended by SIGINT.
-                CliError::Interrupted => ExitCode::from(130),
+                CliError::Interrupted | CliError::TrainStopped(_) => ExitCode::from(130),
                 _ => ExitCode::FAILURE,
             }
         }

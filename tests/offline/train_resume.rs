@@ -203,3 +203,63 @@ fn refusal(config: &TrainConfig, out: &Path, on: TrainDevice) -> String {
         .unwrap_err()
         .to_string()
 }
+
+/// Ctrl-C stops `train` with a checkpoint and exit 130, as replay's interrupt: a script must
+/// tell a stopped run from a finished one, which `--resume` then ends with exit 0.
+#[test]
+fn sigint_stops_train_with_a_checkpoint_and_exit_130() {
+    let root = tempfile::tempdir().unwrap();
+    for dir in ["train", "val"] {
+        link(&common::demo(), &root.path().join(dir));
+    }
+    let out = root.path().join("run");
+    let args = |epochs: &str| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_inertial_odometry"));
+        cmd.arg("train")
+            .args([
+                "--network",
+                "ronin-tcn",
+                "--epoch-windows",
+                "8",
+                "--batch-size",
+                "8",
+            ])
+            .args(["--val-stride", "400", "--epochs", epochs, "--train-dir"])
+            .arg(root.path().join("train"))
+            .arg("--val-dir")
+            .arg(root.path().join("val"))
+            .arg("--out")
+            .arg(&out)
+            .stderr(std::process::Stdio::piped());
+        cmd
+    };
+    let child = args("10000").spawn().unwrap();
+    let log = out.join("train.log");
+    // Signalled once it trains, so the stop lands mid-run.
+    let started = std::time::Instant::now();
+    while !std::fs::read_to_string(&log).is_ok_and(|l| l.contains("epoch ")) {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "no epoch logged in 2 min"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let killed = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let done = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{err}");
+    assert!(err.contains("--resume"), "{err}");
+    let state: TrainState =
+        serde_json::from_str(&std::fs::read_to_string(out.join("checkpoint.json")).unwrap())
+            .unwrap();
+    // Resumed with the budget ending one epoch on, the run finishes: exit 0.
+    let finish = (state.epoch + 1).to_string();
+    let done = args(&finish).arg("--resume").output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{err}");
+    assert!(err.contains(&format!("trained {finish} epochs")), "{err}");
+}
