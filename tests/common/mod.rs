@@ -56,6 +56,18 @@ pub fn run_ok(args: &[&str]) -> Output {
     out
 }
 
+/// Sends `child` SIGINT, as Ctrl-C does, and waits for it to end.
+pub fn interrupt(child: std::process::Child) -> Output {
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("run kill");
+    assert!(killed.success());
+    child
+        .wait_with_output()
+        .expect("wait for the interrupted child")
+}
+
 /// Messages a bag declares on `topic`.
 pub fn topic_count(bag: &Path, topic: &str) -> Option<u64> {
     let bag = inertial_odometry::bag::Bag::open(bag).expect("open bag");
