@@ -35,7 +35,7 @@ inertial_odometry:
       ronin_resnet: models/ronin-resnet.bpk
       res2net_cbam: models/res2net-cbam.bpk
       ronin_lstm: models/ronin-lstm.bpk
-      # RoNIN-TCN and IONet: not shipped yet (in training: scripts/train-baselines.sh)
+      # RoNIN-TCN: not shipped yet (in training: scripts/train-baselines.sh)
       ronin_tcn: models/ronin-tcn.bpk
       ionet: models/ionet.bpk
     node:

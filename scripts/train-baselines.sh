@@ -8,9 +8,9 @@
 #                                              epochs), ronin-tcn-legs, ionet-legs (then the
 #                                              ILC-legs fine-tune from the first run's best)
 #
-# One thread a run (two runs fit the 2-core machines side by side). The log is
-# models/training/RUN/train.log; the best weights, models/training/RUN/NETWORK.bpk, ship by a
-# copy into models/ (docs/networks.md).
+# One thread a run (two runs fit the 2-core machines side by side; RAYON_NUM_THREADS=2 for a run
+# alone). The log is models/training/RUN/train.log; the best weights,
+# models/training/RUN/NETWORK.bpk, ship by a copy into models/ (docs/networks.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=${1:-}
@@ -30,5 +30,5 @@ out=models/training/$run
 resume=()
 [ -f "$out/checkpoint.json" ] && resume=(--resume)
 cargo build --release --locked
-RAYON_NUM_THREADS=1 exec target/release/inertial_odometry train "${args[@]}" "${recipe[@]}" \
+RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1} exec target/release/inertial_odometry train "${args[@]}" "${recipe[@]}" \
   --out "$out" "${resume[@]}"
