@@ -35,7 +35,6 @@ inertial_odometry:
       ronin_resnet: models/ronin-resnet.bpk
       res2net_cbam: models/res2net-cbam.bpk
       ronin_lstm: models/ronin-lstm.bpk
-      # RoNIN-TCN: not shipped yet (in training: scripts/train-baselines.sh)
       ronin_tcn: models/ronin-tcn.bpk
       ionet: models/ionet.bpk
     node:

@@ -192,6 +192,7 @@ fn shipped_weights_load_and_run() {
         (&paths.ronin_resnet, "ronin-resnet"),
         (&paths.res2net_cbam, "res2net-cbam"),
         (&paths.ronin_lstm, "ronin-lstm"),
+        (&paths.ronin_tcn, "ronin-tcn"),
         (&paths.ionet, "ionet"),
     ] {
         let mut source =
