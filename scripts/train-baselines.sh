@@ -30,5 +30,5 @@ out=models/training/$run
 resume=()
 [ -f "$out/checkpoint.json" ] && resume=(--resume)
 cargo build --release --locked
-RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1} exec target/release/inertial_odometry train "${args[@]}" "${recipe[@]}" \
-  --out "$out" "${resume[@]}"
+RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1} exec target/release/inertial_odometry train \
+  "${args[@]}" "${recipe[@]}" --out "$out" "${resume[@]}"

@@ -177,7 +177,7 @@ fn shipped_weights_load_and_run() {
     use inertial_odometry::nets::source::{Inference, NetworkSource};
     use inertial_odometry::resample::Window;
     use inertial_odometry::sources::WeightsPaths;
-    use inertial_odometry::velocity::VelocitySource;
+    use inertial_odometry::velocity::{Method, VelocitySource};
     use nalgebra::{UnitQuaternion, Vector3};
     let paths = WeightsPaths::default();
     let samples: Vec<AlignedSample> = (0..200)
@@ -188,15 +188,13 @@ fn shipped_weights_load_and_run() {
             orientation: UnitQuaternion::identity(),
         })
         .collect();
-    for (path, name) in [
-        (&paths.ronin_resnet, "ronin-resnet"),
-        (&paths.res2net_cbam, "res2net-cbam"),
-        (&paths.ronin_lstm, "ronin-lstm"),
-        (&paths.ronin_tcn, "ronin-tcn"),
-        (&paths.ionet, "ionet"),
-    ] {
-        let mut source =
-            NetworkSource::load(&paths.resolve(path), name, Inference::default()).unwrap();
+    // Every method the weights table names, so a network added to it is checked too.
+    for method in Method::ALL {
+        let Some(path) = paths.of(&method.into()) else {
+            continue;
+        };
+        let name = method.name();
+        let mut source = NetworkSource::load(&path, name, Inference::default()).unwrap();
         let error = source
             .info()
             .velocity_error
