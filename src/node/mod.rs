@@ -3,7 +3,8 @@
 //! `eval` measures on a bag is what the node publishes.
 //!
 //! Stamps are the IMU header stamps (never the wall clock): an odometry message is stamped with
-//! the centre of the 1 s window its velocity describes, half a window behind the newest IMU.
+//! the centre of the span its velocity describes, one 1 s window (0.5 s behind the newest IMU)
+//! or, under a network's cycled yaw ensemble, the last four windows (0.575 s behind).
 
 pub mod environment;
 pub mod latency;
@@ -15,7 +16,9 @@ use std::time::{Duration, Instant};
 
 use log::{info, warn};
 use ros2_client::qos::{History, QosProfile, WhenFull};
-use ros2_client::{Context, CreateError, Name, NodeName, NodeOptions, Publisher};
+use ros2_client::{
+    Context, CreateError, Name, Node, NodeName, NodeOptions, Publisher, Subscription,
+};
 use smol::channel::Receiver;
 use smol::stream::StreamExt;
 
@@ -181,7 +184,38 @@ pub fn run(
     let source = params.source(&params.method.into())?;
     let outputs = Outputs::new(&params.output, source.measured_rmse())?;
     let pipeline = Pipeline::new(&params.pipeline, source);
+    let names = Names::new(ros);
+    let mut node = join(params, &names, &env)?;
+    let (imu, publishers) = endpoints(&mut node, params, &names)?;
+    // The spinner serves discovery and the parameter services on its own thread, so they
+    // answer while the network runs.
+    let spinner = node.spinner()?;
+    let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
+    info!(
+        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {}, twist std {:.3} m/s",
+        node.fully_qualified_name(),
+        env.domain_id,
+        env.range,
+        names.imu,
+        msgs::Imu::TYPE_NAME,
+        names.odom,
+        names.path,
+        params.method,
+        outputs.velocity_std()
+    );
+    let mut driver = Driver::new(pipeline, outputs, publishers);
+    serve(&mut driver, &imu, &node, &names.imu, stop);
+    let stats = driver.finish();
+    info!("stopping: {}", stats.summary());
+    // Dropping the node stops its spinner.
+    drop(imu);
+    drop(node);
+    let _ = spin_thread.join();
+    Ok(stats)
+}
 
+/// The node on the network in `env`, its parameters declared read-only.
+fn join(params: &Params, names: &Names, env: &Environment) -> Result<Node, NodeError> {
     if env.range == DiscoveryRange::Off {
         warn!(
             "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: RustDDS cannot disable discovery; running on \
@@ -189,7 +223,6 @@ pub fn run(
         );
     }
     let context = Context::from_domain_participant(env.participant()?)?;
-    let names = Names::new(ros);
     let node_name = NodeName::new(&names.namespace, &names.node).map_err(|e| NodeError::Name {
         name: format!("{}/{}", names.namespace, names.node),
         reason: format!("{e:?}"),
@@ -210,11 +243,19 @@ pub fn run(
     for (name, value) in parameters::declared(params) {
         options = options.declare_parameter(&name, value);
     }
-    let mut node = context
+    let node = context
         .new_node(node_name, options)
         .map_err(NodeError::Node)?;
     started_up.store(true, Ordering::Relaxed);
+    Ok(node)
+}
 
+/// The `imu` subscription (sensor-data QoS) and the output publishers (reliable).
+fn endpoints(
+    node: &mut Node,
+    params: &Params,
+    names: &Names,
+) -> Result<(Subscription<msgs::Imu>, Publishers), NodeError> {
     let node_config = &params.node;
     let sensor_qos = QosProfile::subscription_default().history(History::KeepLast {
         depth: node_config.imu_queue_depth.max(1),
@@ -228,24 +269,20 @@ pub fn run(
     };
     let imu_topic =
         node.create_topic(&ros_name(&names.imu)?, dds_type::<msgs::Imu>(), &sensor_qos)?;
-    let odom_qos = reliable(node_config.odom_queue_depth);
-    let odom_topic = node.create_topic(
-        &ros_name(&names.odom)?,
-        dds_type::<msgs::Odometry>(),
-        &odom_qos,
-    )?;
-    let path_qos = reliable(2);
-    let path_topic =
-        node.create_topic(&ros_name(&names.path)?, dds_type::<msgs::Path>(), &path_qos)?;
     let imu = node.create_subscription::<msgs::Imu>(&imu_topic, Some(sensor_qos))?;
+    let publisher = |name: &str, qos: QosProfile, type_name| -> Result<_, NodeError> {
+        let topic = node.create_topic(&ros_name(name)?, type_name, &qos)?;
+        Ok((topic, qos))
+    };
+    let (odom_topic, odom_qos) = publisher(
+        &names.odom,
+        reliable(node_config.odom_queue_depth),
+        dds_type::<msgs::Odometry>(),
+    )?;
+    let (path_topic, path_qos) = publisher(&names.path, reliable(2), dds_type::<msgs::Path>())?;
     let tf = if params.output.publish_tf {
-        let tf_qos = reliable(100);
-        let topic = node.create_topic(
-            &ros_name(&names.tf)?,
-            dds_type::<msgs::TfMessage>(),
-            &tf_qos,
-        )?;
-        Some(node.create_publisher(&topic, Some(tf_qos))?)
+        let (topic, qos) = publisher(&names.tf, reliable(100), dds_type::<msgs::TfMessage>())?;
+        Some(node.create_publisher(&topic, Some(qos))?)
     } else {
         None
     };
@@ -254,36 +291,18 @@ pub fn run(
         path: node.create_publisher(&path_topic, Some(path_qos))?,
         tf,
     };
+    Ok((imu, publishers))
+}
 
-    // The spinner serves discovery and the parameter services on its own thread, so they
-    // answer while the network runs.
-    let spinner = node.spinner()?;
-    let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
-    info!(
-        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {}, twist std {:.3} m/s",
-        node.fully_qualified_name(),
-        env.domain_id,
-        env.range,
-        names.imu,
-        msgs::Imu::TYPE_NAME,
-        names.odom,
-        names.path,
-        params.method,
-        outputs.velocity_std()
-    );
-
-    let mut driver = Driver {
-        pipeline,
-        outputs,
-        publishers,
-        stats: NodeStats::default(),
-        estimates: Vec::new(),
-        logged: Counters::default(),
-        last_drop_log: Instant::now(),
-        unreadable_logged: 0,
-        last_unreadable_log: None,
-    };
-    let warn_period = NO_IMU_WARNING_PERIOD;
+/// The event loop: each IMU message through `driver`, the path flushed and a missing stream
+/// warned about while idle, until `stop`.
+fn serve(
+    driver: &mut Driver,
+    imu: &Subscription<msgs::Imu>,
+    node: &Node,
+    imu_topic: &str,
+    stop: Receiver<()>,
+) {
     let mut last_imu = Instant::now();
     let mut last_warning = Instant::now();
     smol::block_on(async {
@@ -306,7 +325,7 @@ pub fn run(
             .await;
             match event {
                 Event::Stop => break,
-                Event::Imu(Err(e)) => driver.unreadable(&names.imu, &e),
+                Event::Imu(Err(e)) => driver.unreadable(imu_topic, &e),
                 Event::Imu(Ok((msg, _))) => {
                     last_imu = Instant::now();
                     driver.imu(&msg, last_imu);
@@ -314,37 +333,38 @@ pub fn run(
                 Event::Idle => {
                     driver.flush_path();
                     let since = last_imu.elapsed();
-                    if since >= warn_period && last_warning.elapsed() >= warn_period {
+                    if since >= NO_IMU_WARNING_PERIOD
+                        && last_warning.elapsed() >= NO_IMU_WARNING_PERIOD
+                    {
                         last_warning = Instant::now();
                         warn!(
-                            "no IMU message on {} for {:.0} s ({} publisher(s) matched)",
-                            names.imu,
+                            "no IMU message on {imu_topic} for {:.0} s ({} publisher(s) matched)",
                             since.as_secs_f64(),
-                            imu.get_publisher_count(&node)
+                            imu.get_publisher_count(node)
                         );
                     }
                 }
             }
         }
     });
-    let stats = driver.finish();
-    info!(
-        "stopping: {} IMU messages ({} unreadable, {} accepted, {} dropped), {} odometry, {} \
-         paths, {} publish errors; latency {}",
-        stats.imu_messages,
-        stats.unreadable,
-        stats.counters.accepted,
-        stats.counters.dropped(),
-        stats.odometry_published,
-        stats.paths_published,
-        stats.publish_errors,
-        stats.latency.summary()
-    );
-    // Dropping the node stops its spinner.
-    drop(imu);
-    drop(node);
-    let _ = spin_thread.join();
-    Ok(stats)
+}
+
+impl NodeStats {
+    /// One line of what a run did, for the shutdown log.
+    fn summary(&self) -> String {
+        format!(
+            "{} IMU messages ({} unreadable, {} accepted, {} dropped), {} odometry, {} paths, {} \
+             publish errors; latency {}",
+            self.imu_messages,
+            self.unreadable,
+            self.counters.accepted,
+            self.counters.dropped(),
+            self.odometry_published,
+            self.paths_published,
+            self.publish_errors,
+            self.latency.summary()
+        )
+    }
 }
 
 /// The node's per-message work: pipeline in, messages out, counts and throttled logs.
@@ -363,6 +383,20 @@ struct Driver {
 }
 
 impl Driver {
+    fn new(pipeline: Pipeline, outputs: Outputs, publishers: Publishers) -> Self {
+        Driver {
+            pipeline,
+            outputs,
+            publishers,
+            stats: NodeStats::default(),
+            estimates: Vec::new(),
+            logged: Counters::default(),
+            last_drop_log: Instant::now(),
+            unreadable_logged: 0,
+            last_unreadable_log: None,
+        }
+    }
+
     /// `taken`: when the message left DDS, the start of the latency measured.
     fn imu(&mut self, msg: &msgs::Imu, taken: Instant) {
         self.stats.imu_messages += 1;

@@ -140,15 +140,15 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     assert_eq!(format!("{untold:?}"), format!("{:?}", whole.metrics));
     assert_eq!(e.frames, whole.frames);
     // Scored from the end of the settling time on.
-    let settled = estimates[0].window_first_ns + EvalConfig::default().settle_ns();
+    let settled = estimates[0].span_first_ns + EvalConfig::default().settle_ns();
     let mut sum = 0.0;
     let mut n = 0;
     for est in estimates.iter().filter(|e| e.stamp_ns >= settled) {
         if let (Some(a), Some(b)) = (
-            gt.position_at(est.window_first_ns),
-            gt.position_at(est.window_last_ns),
+            gt.position_at(est.span_first_ns),
+            gt.position_at(est.span_last_ns),
         ) {
-            let dt = (est.window_last_ns - est.window_first_ns) as f64 * 1e-9;
+            let dt = (est.span_last_ns - est.span_first_ns) as f64 * 1e-9;
             sum += ((b - a) / dt).norm_squared();
             n += 1;
         }

@@ -288,8 +288,8 @@ mod tests {
     fn estimate(stamp_ns: i64, yaw: f64) -> Estimate {
         Estimate {
             stamp_ns,
-            window_first_ns: stamp_ns - 500_000_000,
-            window_last_ns: stamp_ns + 500_000_000,
+            span_first_ns: stamp_ns - 500_000_000,
+            span_last_ns: stamp_ns + 500_000_000,
             velocity: Vector2::new(0.0, 1.2),
             position: Vector2::new(3.0, 4.0),
             orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),

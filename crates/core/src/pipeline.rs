@@ -45,6 +45,13 @@ impl Default for PipelineConfig {
     }
 }
 
+impl PipelineConfig {
+    /// The model grid's spacing, ns.
+    pub fn period_ns(&self) -> i64 {
+        crate::resample::period_ns(self.rate_hz)
+    }
+}
+
 /// One output of the pipeline: the state at the centre of what one estimate spans, one window
 /// or, under a network's cycled yaw ensemble, the last few.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,8 +59,8 @@ pub struct Estimate {
     /// The span's centre, the time this output describes (its ROS stamp).
     pub stamp_ns: i64,
     /// The span's first and last samples.
-    pub window_first_ns: i64,
-    pub window_last_ns: i64,
+    pub span_first_ns: i64,
+    pub span_last_ns: i64,
     /// Mean horizontal velocity over the span, world (`odom`) frame, m/s.
     pub velocity: Vector2<f64>,
     /// Integrated horizontal position, `odom` frame, m.
@@ -158,25 +165,47 @@ pub struct Pipeline {
 /// The last windows' spans and velocities, for a source whose estimate averages several.
 struct Recent {
     span: usize,
-    /// First and centre stamp, velocity; oldest first.
-    windows: VecDeque<(i64, i64, Vector2<f64>)>,
+    /// Oldest first.
+    windows: VecDeque<RecentWindow>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct RecentWindow {
+    first_ns: i64,
+    centre_ns: i64,
+    velocity: Vector2<f64>,
+}
+
+/// What the last windows span together: from the oldest's first sample, centred on the mean of
+/// their centres, at their mean velocity.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    first_ns: i64,
+    centre_ns: i64,
+    velocity: Vector2<f64>,
 }
 
 impl Recent {
-    /// Adds a window; returns the first stamp, the centre stamp and the mean velocity of the
-    /// span of the last `span` windows.
-    fn push(&mut self, window: &Window<'_>, velocity: Vector2<f64>) -> (i64, i64, Vector2<f64>) {
+    /// Adds a window; returns the span of the last `span` windows.
+    fn push(&mut self, window: &Window<'_>, velocity: Vector2<f64>) -> Span {
         let newest = window.centre_ns();
-        self.windows
-            .push_back((window.first_ns(), newest, velocity));
+        self.windows.push_back(RecentWindow {
+            first_ns: window.first_ns(),
+            centre_ns: newest,
+            velocity,
+        });
         if self.windows.len() > self.span {
             self.windows.pop_front();
         }
         let k = self.windows.len() as i64;
         // Offsets from the newest centre, so that summing stamps cannot overflow.
-        let behind: i64 = self.windows.iter().map(|w| newest - w.1).sum();
-        let mean: Vector2<f64> = self.windows.iter().map(|w| w.2).sum();
-        (self.windows[0].0, newest - behind / k, mean / k as f64)
+        let behind: i64 = self.windows.iter().map(|w| newest - w.centre_ns).sum();
+        let sum: Vector2<f64> = self.windows.iter().map(|w| w.velocity).sum();
+        Span {
+            first_ns: self.windows[0].first_ns,
+            centre_ns: newest - behind / k,
+            velocity: sum / k as f64,
+        }
     }
 }
 
@@ -243,8 +272,9 @@ impl Pipeline {
         self.velocities.clear();
         self.source.velocities(&windows, &mut self.velocities);
         for (window, &velocity) in windows.iter().zip(&self.velocities) {
-            let (first_ns, stamp_ns, velocity) = self.recent.push(window, velocity);
-            let position = self.integrator.step(stamp_ns, velocity);
+            let span = self.recent.push(window, velocity);
+            let stamp_ns = span.centre_ns;
+            let position = self.integrator.step(stamp_ns, span.velocity);
             // The newest window's sample at the stamp (its first, for spans over a window long).
             let at = window
                 .samples
@@ -252,9 +282,9 @@ impl Pipeline {
                 .min(window.samples.len() - 1);
             out.push(Estimate {
                 stamp_ns,
-                window_first_ns: first_ns,
-                window_last_ns: window.last_ns(),
-                velocity,
+                span_first_ns: span.first_ns,
+                span_last_ns: window.last_ns(),
+                velocity: span.velocity,
                 position,
                 orientation: window.samples[at].orientation,
                 distance: self.integrator.distance(),
@@ -418,9 +448,9 @@ mod tests {
         let x: Vec<f64> = out.iter().map(|e| e.velocity.x).collect();
         assert_eq!(&x[..6], &[1.0, 1.5, 2.0, 2.5, 3.5, 4.5]);
         // Windows k = 0, 1, ... span samples 10k to 10k + 199, centred at 10k + 99.5 samples.
-        let firsts: Vec<i64> = out.iter().map(|e| e.window_first_ns).collect();
+        let firsts: Vec<i64> = out.iter().map(|e| e.span_first_ns).collect();
         assert_eq!(&firsts[..6], &[0, 0, 0, 0, ms(10), ms(20)]);
-        assert_eq!(out[5].window_last_ns, ms(249));
+        assert_eq!(out[5].span_last_ns, ms(249));
         assert_eq!(out[0].stamp_ns, ms(199) / 2);
         assert_eq!(out[5].stamp_ns, (ms(20) + ms(249)) / 2);
         // Position integrates the averaged velocities between the stamps.
@@ -433,7 +463,7 @@ mod tests {
             p.push(&sample(ms(i)), &mut out);
         }
         assert_eq!(out[before].velocity.x, 1.0);
-        assert_eq!(out[before].window_first_ns, ms(400));
+        assert_eq!(out[before].span_first_ns, ms(400));
     }
 
     #[test]

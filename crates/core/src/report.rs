@@ -3,6 +3,7 @@
 use serde_json::{Map, Value, json};
 
 use crate::eval::{EvalConfig, Score};
+use crate::velocity::VelocityError;
 
 /// One scored bag under one method.
 #[derive(Debug, Clone)]
@@ -189,11 +190,9 @@ fn table(
     for method in methods(rows) {
         out.push_str(&format!("{method:<mw$}"));
         for i in 0..columns.len() {
-            let v = values(rows, method, i);
-            out.push_str(&format!(
-                "  {:>17}",
-                format!("{:.3} / {:.3}", mean(&v), median(&v))
-            ));
+            let (mean, median) = mean_median(rows, method, |s| Some(metric_values(s)[i]))
+                .unwrap_or((f64::NAN, f64::NAN));
+            out.push_str(&format!("  {:>17}", format!("{mean:.3} / {median:.3}")));
         }
         out.push('\n');
     }
@@ -205,18 +204,30 @@ fn table(
     out
 }
 
-/// A method's window velocity errors pooled over its dense bags' windows.
+/// A method's window velocity errors pooled over its dense bags' windows: what a source's twist
+/// covariance is made from.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Pooled {
-    rmse: f64,
-    std_x: f64,
-    std_y: f64,
-    windows: usize,
+pub struct Pooled {
+    pub rmse: f64,
+    pub std_x: f64,
+    pub std_y: f64,
+    pub windows: usize,
     /// Share of components within the reported twist deviation (NaN if not reported).
-    within_std: f64,
+    pub within_std: f64,
 }
 
-fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
+impl From<Pooled> for VelocityError {
+    fn from(p: Pooled) -> Self {
+        VelocityError {
+            rmse: p.rmse,
+            std_x: p.std_x,
+            std_y: p.std_y,
+            windows: p.windows,
+        }
+    }
+}
+
+pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
     let (mut sx, mut sy, mut within, mut n) = (0.0, 0.0, 0.0, 0usize);
     for m in rows
         .iter()
@@ -370,6 +381,21 @@ CBAM placement (Table I; mean, rank 1 = lowest)
         out.push('\n');
     }
     out
+}
+
+/// Mean and median of one metric over a method's bags, as the summary tables give them; `None`
+/// where no bag has it (`metric` gives `None` for a bag, e.g. one of the other kind).
+pub fn mean_median(
+    rows: &[Row],
+    method: &str,
+    metric: impl Fn(&Score) -> Option<f64>,
+) -> Option<(f64, f64)> {
+    let v: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.method == method)
+        .filter_map(|r| metric(&r.metrics))
+        .collect();
+    (!v.is_empty()).then(|| (mean(&v), median(&v)))
 }
 
 fn values(rows: &[Row], method: &str, column: usize) -> Vec<f64> {

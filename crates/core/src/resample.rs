@@ -32,6 +32,11 @@ pub struct NotAfterPrevious {
     pub previous_ns: i64,
 }
 
+/// The grid spacing of `rate_hz`, whole nanoseconds: what every window and target is cut on.
+pub fn period_ns(rate_hz: f64) -> i64 {
+    (1e9 / rate_hz).round() as i64
+}
+
 #[derive(Debug, Clone)]
 pub struct Resampler {
     period_ns: i64,
@@ -43,7 +48,7 @@ pub struct Resampler {
 impl Resampler {
     pub fn new(rate_hz: f64, max_gap_s: f64) -> Self {
         Resampler {
-            period_ns: (1e9 / rate_hz).round() as i64,
+            period_ns: period_ns(rate_hz),
             max_gap_ns: (max_gap_s * 1e9).round() as i64,
             prev: None,
             next_ns: 0,

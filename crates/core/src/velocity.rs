@@ -1,6 +1,6 @@
 //! The velocity source: what turns one window of aligned IMU into one horizontal velocity.
 //!
-//! PDR, the stand-still floor and (later) the networks all sit behind [`VelocitySource`], so the
+//! PDR, the stand-still floor and the networks (the `nets` crate) all sit behind [`VelocitySource`], so the
 //! pipeline, the node and the evaluation treat them alike.
 
 use std::fmt;

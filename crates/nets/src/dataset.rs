@@ -156,8 +156,8 @@ impl Sequence {
                 let stamp_ns = first + (last - first) / 2;
                 Estimate {
                     stamp_ns,
-                    window_first_ns: first,
-                    window_last_ns: last,
+                    span_first_ns: first,
+                    span_last_ns: last,
                     velocity,
                     position: integrator.step(stamp_ns, velocity),
                     orientation: self.samples[start + window / 2].orientation,
@@ -233,7 +233,7 @@ impl Sequence {
 /// sample); it is moved inside.
 fn legs(samples: &[AlignedSample], gt: &GroundTruth, config: &PipelineConfig) -> Vec<Leg> {
     let window = config.window;
-    let period_ns = (1e9 / config.rate_hz).round() as i64;
+    let period_ns = config.period_ns();
     let half_ns = (window as i64 - 1) * period_ns / 2;
     let Some(last_start) = samples.len().checked_sub(window) else {
         return Vec::new();

@@ -160,7 +160,7 @@ impl Conv {
         out: &mut [f32],
         residual: Option<&[f32]>,
         relu: bool,
-        cx: &mut Cx,
+        pass: &mut ForwardPass,
     ) {
         debug_assert_eq!(x.channels, self.channels_in);
         let lout = self.out_len(x.len);
@@ -174,7 +174,7 @@ impl Conv {
             }
         }
         let k = self.channels_in * self.kernel;
-        cx.count(self.channels_out * k * n);
+        pass.count(self.channels_out * k * n);
         if self.kernel == 1 && self.stride == 1 {
             matmul_acc(
                 out,
@@ -184,11 +184,11 @@ impl Conv {
                 k,
                 n,
                 self.packed.kernel(),
-                cx.threads,
+                pass.threads,
             );
         } else {
-            self.im2col(x, lout, &mut cx.col);
-            let col = &cx.col;
+            self.im2col(x, lout, &mut pass.col);
+            let col = &pass.col;
             matmul_acc(
                 out,
                 Left::Packed(&self.packed),
@@ -197,7 +197,7 @@ impl Conv {
                 k,
                 n,
                 self.packed.kernel(),
-                cx.threads,
+                pass.threads,
             );
         }
         if relu {
@@ -230,16 +230,16 @@ impl Conv {
         }
     }
 
-    fn forward(&self, x: View<'_>, relu: bool, cx: &mut Cx) -> Act {
+    fn forward(&self, x: View<'_>, relu: bool, pass: &mut ForwardPass) -> Act {
         let mut out = Act::zeros(self.channels_out, x.batch, self.out_len(x.len));
-        self.forward_into(x, &mut out.data, None, relu, cx);
+        self.forward_into(x, &mut out.data, None, relu, pass);
         out
     }
 
     /// A residual block's last convolution: `relu(conv(x) + residual)`.
-    fn forward_residual(&self, x: View<'_>, residual: &[f32], cx: &mut Cx) -> Act {
+    fn forward_residual(&self, x: View<'_>, residual: &[f32], pass: &mut ForwardPass) -> Act {
         let mut out = Act::zeros(self.channels_out, x.batch, self.out_len(x.len));
-        self.forward_into(x, &mut out.data, Some(residual), true, cx);
+        self.forward_into(x, &mut out.data, Some(residual), true, pass);
         out
     }
 }
@@ -270,9 +270,9 @@ impl Dense {
     }
 
     /// `x` is `[batch][inputs]`.
-    fn forward(&self, x: &[f32], relu: bool, cx: &Cx) -> Vec<f32> {
+    fn forward(&self, x: &[f32], relu: bool, pass: &ForwardPass) -> Vec<f32> {
         let batch = x.len() / self.inputs;
-        cx.count(batch * self.inputs * self.outputs);
+        pass.count(batch * self.inputs * self.outputs);
         let mut y: Vec<f32> = (0..batch).flat_map(|_| self.bias.iter().copied()).collect();
         matmul_acc(
             &mut y,
@@ -282,7 +282,7 @@ impl Dense {
             self.inputs,
             self.outputs,
             self.kernel,
-            cx.threads,
+            pass.threads,
         );
         if relu {
             relu_in_place(&mut y);
@@ -343,7 +343,7 @@ impl Cbam {
 
     /// Channel attention from time-pooled descriptors, then temporal attention from the
     /// channel-wise max and mean, both applied in place.
-    fn forward(&self, x: &mut Act, cx: &mut Cx) {
+    fn forward(&self, x: &mut Act, pass: &mut ForwardPass) {
         let (c, b, l) = (self.channels, x.batch, x.len);
         let mut avg = vec![0.0; b * c];
         let mut max = vec![0.0; b * c];
@@ -355,7 +355,7 @@ impl Cbam {
         }
         let mlp = |d: &[f32]| {
             self.mlp_out
-                .forward(&self.mlp_in.forward(d, true, cx), false, cx)
+                .forward(&self.mlp_in.forward(d, true, pass), false, pass)
         };
         let (ga, gm) = (mlp(&avg), mlp(&max));
         for (ch, row) in x.data.chunks_exact_mut(b * l).enumerate() {
@@ -374,7 +374,7 @@ impl Cbam {
             }
         }
         pmean.iter_mut().for_each(|v| *v /= c as f32);
-        let mut temporal = self.spatial.forward(pooled.view(), false, cx).data;
+        let mut temporal = self.spatial.forward(pooled.view(), false, pass).data;
         temporal.iter_mut().for_each(|v| *v = sigmoid(*v));
         for row in x.data.chunks_exact_mut(b * l) {
             for (v, t) in row.iter_mut().zip(&temporal) {
@@ -408,12 +408,12 @@ impl Bottle2neck {
         }
     }
 
-    fn forward(&self, x: &Act, cx: &mut Cx) -> Act {
+    fn forward(&self, x: &Act, pass: &mut ForwardPass) -> Act {
         let identity = self
             .downsample
             .as_ref()
-            .map(|d| d.forward(x.view(), false, cx));
-        let reduced = self.reduce.forward(x.view(), true, cx);
+            .map(|d| d.forward(x.view(), false, pass));
+        let reduced = self.reduce.forward(x.view(), true, pass);
         let scale = self.splits.len() + 1;
         let lout = self.splits[0].out_len(x.len);
         let mut cat = Act::zeros(self.width * scale, x.batch, lout);
@@ -436,7 +436,7 @@ impl Bottle2neck {
                 }
                 _ => part,
             };
-            conv.forward_into(input, &mut rest[..w], None, true, cx);
+            conv.forward_into(input, &mut rest[..w], None, true, pass);
         }
         let last = reduced.rows((scale - 1) * self.width, self.width);
         let tail = &mut cat.data[(scale - 1) * w..];
@@ -445,7 +445,7 @@ impl Bottle2neck {
             None => tail.copy_from_slice(last.data),
         }
         let residual = identity.as_ref().map_or(&x.data, |a| &a.data);
-        self.expand.forward_residual(cat.view(), residual, cx)
+        self.expand.forward_residual(cat.view(), residual, pass)
     }
 }
 
@@ -477,17 +477,17 @@ impl FastRes2NetCbam {
         }
     }
 
-    fn forward(&self, x: &Act, cx: &mut Cx) -> Vec<f32> {
-        let mut x = max_pool(&self.stem.forward(x.view(), true, cx));
+    fn forward(&self, x: &Act, pass: &mut ForwardPass) -> Vec<f32> {
+        let mut x = max_pool(&self.stem.forward(x.view(), true, pass));
         for (i, layer) in self.layers.iter().enumerate() {
             if i == self.cbam_before {
-                self.cbam.forward(&mut x, cx);
+                self.cbam.forward(&mut x, pass);
             }
             for block in layer {
-                x = block.forward(&x, cx);
+                x = block.forward(&x, pass);
             }
         }
-        self.cbam_head.forward(&mut x, cx);
+        self.cbam_head.forward(&mut x, pass);
         let (c, b, l) = (x.channels, x.batch, x.len);
         let mut pooled = vec![0.0; b * c];
         for (ch, row) in x.data.chunks_exact(b * l).enumerate() {
@@ -495,7 +495,7 @@ impl FastRes2NetCbam {
                 pooled[w * c + ch] = s.iter().sum::<f32>() / l as f32;
             }
         }
-        self.fc.forward(&pooled, false, cx)
+        self.fc.forward(&pooled, false, pass)
     }
 }
 
@@ -507,14 +507,14 @@ struct BasicBlock {
 }
 
 impl BasicBlock {
-    fn forward(&self, x: &Act, cx: &mut Cx) -> Act {
+    fn forward(&self, x: &Act, pass: &mut ForwardPass) -> Act {
         let identity = self
             .downsample
             .as_ref()
-            .map(|d| d.forward(x.view(), false, cx));
-        let y = self.conv1.forward(x.view(), true, cx);
+            .map(|d| d.forward(x.view(), false, pass));
+        let y = self.conv1.forward(x.view(), true, pass);
         let residual = identity.as_ref().map_or(&x.data, |a| &a.data);
-        self.conv2.forward_residual(y.view(), residual, cx)
+        self.conv2.forward_residual(y.view(), residual, pass)
     }
 }
 
@@ -543,12 +543,12 @@ impl FastRoninResNet {
         }
     }
 
-    fn forward(&self, x: &Act, cx: &mut Cx) -> Vec<f32> {
-        let mut x = max_pool(&self.stem.forward(x.view(), true, cx));
+    fn forward(&self, x: &Act, pass: &mut ForwardPass) -> Vec<f32> {
+        let mut x = max_pool(&self.stem.forward(x.view(), true, pass));
         for block in &self.blocks {
-            x = block.forward(&x, cx);
+            x = block.forward(&x, pass);
         }
-        let x = self.transform.forward(x.view(), false, cx);
+        let x = self.transform.forward(x.view(), false, pass);
         // Flatten per window as burn's reshape does: channel-major, then time.
         let (c, b, l) = (x.channels, x.batch, x.len);
         let mut flat = vec![0.0; b * c * l];
@@ -557,9 +557,9 @@ impl FastRoninResNet {
                 flat[w * c * l + ch * l..w * c * l + (ch + 1) * l].copy_from_slice(s);
             }
         }
-        let h = self.fc[0].forward(&flat, true, cx);
-        let h = self.fc[1].forward(&h, true, cx);
-        self.fc[2].forward(&h, false, cx)
+        let h = self.fc[0].forward(&flat, true, pass);
+        let h = self.fc[1].forward(&h, true, pass);
+        self.fc[2].forward(&h, false, pass)
     }
 }
 
@@ -638,7 +638,7 @@ impl FastNet {
     pub fn forward(&self, x: &Act) -> Vec<f32> {
         let threads = rayon::current_num_threads();
         if threads < 2 || x.batch < 2 * threads || matches!(self, FastNet::Burn(_)) {
-            return self.run(x, &mut Cx::new(true));
+            return self.run(x, &mut ForwardPass::new(true));
         }
         let per = x.batch.div_ceil(threads);
         let shares: Vec<Act> = (0..x.batch)
@@ -647,7 +647,7 @@ impl FastNet {
             .collect();
         let outs: Vec<Vec<f32>> = shares
             .par_iter()
-            .map(|share| self.run(share, &mut Cx::new(false)))
+            .map(|share| self.run(share, &mut ForwardPass::new(false)))
             .collect();
         outs.concat()
     }
@@ -665,15 +665,15 @@ impl FastNet {
         if matches!(self, FastNet::Burn(_)) {
             return None;
         }
-        let mut cx = Cx::new(false);
-        self.run(&Act::zeros(6, 1, len), &mut cx);
-        Some(2 * cx.multiply_adds.get())
+        let mut pass = ForwardPass::new(false);
+        self.run(&Act::zeros(6, 1, len), &mut pass);
+        Some(2 * pass.multiply_adds.get())
     }
 
-    fn run(&self, x: &Act, cx: &mut Cx) -> Vec<f32> {
+    fn run(&self, x: &Act, pass: &mut ForwardPass) -> Vec<f32> {
         match self {
-            FastNet::RoninResNet(n) => n.forward(x, cx),
-            FastNet::Res2NetCbam(n) => n.forward(x, cx),
+            FastNet::RoninResNet(n) => n.forward(x, pass),
+            FastNet::Res2NetCbam(n) => n.forward(x, pass),
             FastNet::Burn(n) => burn_forward(n, x),
         }
     }
@@ -692,15 +692,15 @@ fn burn_forward(net: &super::VelocityNet, x: &Act) -> Vec<f32> {
 
 /// Working state of one forward pass: the im2col buffer, whether its matrix products may be
 /// shared out over threads (not when the batch already is), and the multiply-adds they did.
-struct Cx {
+struct ForwardPass {
     col: Vec<f32>,
     threads: bool,
     multiply_adds: std::cell::Cell<usize>,
 }
 
-impl Cx {
-    fn new(threads: bool) -> Cx {
-        Cx {
+impl ForwardPass {
+    fn new(threads: bool) -> ForwardPass {
+        ForwardPass {
             col: Vec::new(),
             threads,
             multiply_adds: std::cell::Cell::new(0),

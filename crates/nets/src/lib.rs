@@ -38,13 +38,25 @@ pub fn training_device() -> Device {
 }
 
 /// Where training runs. Inference, validation included, always runs on the CPU.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum TrainDevice {
     /// burn-flex with autodiff, [`training_device`].
     #[default]
     Cpu,
     /// The first NVIDIA GPU, through burn's CUDA backend (the `cuda` cargo feature).
     Cuda,
+}
+
+impl std::str::FromStr for TrainDevice {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "cpu" => Ok(TrainDevice::Cpu),
+            "cuda" => Ok(TrainDevice::Cuda),
+            _ => Err(format!("{s}: use cpu or cuda")),
+        }
+    }
 }
 
 impl TrainDevice {

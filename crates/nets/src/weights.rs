@@ -42,6 +42,17 @@ impl Architecture {
         }
     }
 
+    /// Each network by its name, at its default configuration.
+    pub fn defaults() -> [Architecture; 5] {
+        [
+            Architecture::RoninResnet(RoninResNetConfig::new()),
+            Architecture::Res2netCbam(Res2NetCbamConfig::new()),
+            Architecture::RoninLstm(RoninLstmConfig::new()),
+            Architecture::RoninTcn(RoninTcnConfig::new()),
+            Architecture::Ionet(IoNetConfig::new()),
+        ]
+    }
+
     pub fn init(&self, device: &Device) -> VelocityNet {
         match self {
             Architecture::RoninResnet(c) => VelocityNet::RoninResNet(c.init(device)),
@@ -50,6 +61,21 @@ impl Architecture {
             Architecture::RoninTcn(c) => VelocityNet::RoninTcn(c.init(device)),
             Architecture::Ionet(c) => VelocityNet::IoNet(c.init(device)),
         }
+    }
+}
+
+/// A network by name, at its default configuration.
+impl std::str::FromStr for Architecture {
+    type Err = String;
+
+    fn from_str(name: &str) -> Result<Self, String> {
+        Architecture::defaults()
+            .into_iter()
+            .find(|a| a.name() == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Architecture::defaults().iter().map(|a| a.name()).collect();
+                format!("{name}: use {}", names.join(", "))
+            })
     }
 }
 
@@ -306,6 +332,16 @@ pub fn interpolate(
 mod tests {
     use super::*;
     use crate::RoninTcnConfig;
+
+    /// `train --network NAME` takes every network by the name its weights record.
+    #[test]
+    fn architectures_parse_by_name() {
+        for a in Architecture::defaults() {
+            assert_eq!(a.name().parse::<Architecture>(), Ok(a.clone()));
+        }
+        let e = "resnet".parse::<Architecture>().unwrap_err();
+        assert!(e.contains("ronin-resnet") && e.contains("ionet"), "{e}");
+    }
 
     fn saved(dir: &Path, name: &str, config: &RoninTcnConfig, seed: u64) -> PathBuf {
         let device = crate::inference_device();

@@ -171,6 +171,18 @@ impl std::str::FromStr for GroundTruthKind {
     }
 }
 
+impl GroundTruthKind {
+    /// Whether ground truth is scored at its fixes: the one place that decides it. `looks_sparse`
+    /// says what the poses' spacing shows, and is asked only under `Auto`.
+    pub fn scores_waypoints(self, looks_sparse: impl FnOnce() -> bool) -> bool {
+        match self {
+            GroundTruthKind::Dense => false,
+            GroundTruthKind::Waypoints => true,
+            GroundTruthKind::Auto => looks_sparse(),
+        }
+    }
+}
+
 impl EvalConfig {
     pub fn fit(&self) -> waypoints::Fit {
         waypoints::Fit {
@@ -449,7 +461,10 @@ impl Scorer {
             settle_ns: config.settle_ns(),
             start_ns: None,
             settling: false,
-            waypoints: (config.ground_truth != GroundTruthKind::Dense).then(Waypoints::default),
+            waypoints: config
+                .ground_truth
+                .scores_waypoints(|| true)
+                .then(Waypoints::default),
             kind: config.ground_truth,
             fit: config.fit(),
         }
@@ -467,7 +482,7 @@ impl Scorer {
         if let Some(w) = &mut self.waypoints {
             w.ground_truth(&pose);
             // A mocap track: stop pairing, so memory stays bounded.
-            if self.kind == GroundTruthKind::Auto && w.surely_dense() {
+            if !self.kind.scores_waypoints(|| !w.surely_dense()) {
                 self.waypoints = None;
             }
         }
@@ -486,7 +501,7 @@ impl Scorer {
     pub fn finish(self) -> Result<Scored, EvalError> {
         let keep = self.kept.is_some();
         match self.waypoints {
-            Some(w) if self.kind == GroundTruthKind::Waypoints || w.sparse() => {
+            Some(w) if self.kind.scores_waypoints(|| w.sparse()) => {
                 let (metrics, frames) = waypoints::score(&w.finish(), self.fit)?;
                 Ok(Scored {
                     score: Score::Waypoints(metrics),
@@ -504,18 +519,18 @@ impl Scorer {
     fn score_ready(&mut self, end: bool) {
         let newest = self.pending.back().map_or(i64::MIN, |e| e.stamp_ns);
         while let Some(e) = self.pending.front().copied() {
-            let complete = self.gt.last_stamp().is_some_and(|t| t >= e.window_last_ns);
-            if !(end || complete || newest - e.window_last_ns > GROUND_TRUTH_MAX_LAG_NS) {
+            let complete = self.gt.last_stamp().is_some_and(|t| t >= e.span_last_ns);
+            if !(end || complete || newest - e.span_last_ns > GROUND_TRUTH_MAX_LAG_NS) {
                 break;
             }
             self.pending.pop_front();
             self.score(&e);
-            self.gt.forget_before(e.window_first_ns);
+            self.gt.forget_before(e.span_first_ns);
         }
     }
 
     fn score(&mut self, e: &Estimate) {
-        let start = *self.start_ns.get_or_insert(e.window_first_ns);
+        let start = *self.start_ns.get_or_insert(e.span_first_ns);
         let Some(truth) = self.gt.position_at(e.stamp_ns) else {
             return;
         };
@@ -549,10 +564,10 @@ impl Scorer {
             kept.push(f);
         }
         if let (Some(a), Some(b)) = (
-            self.gt.position_at(e.window_first_ns),
-            self.gt.position_at(e.window_last_ns),
+            self.gt.position_at(e.span_first_ns),
+            self.gt.position_at(e.span_last_ns),
         ) {
-            let dt = (e.window_last_ns - e.window_first_ns) as f64 * 1e-9;
+            let dt = (e.span_last_ns - e.span_first_ns) as f64 * 1e-9;
             let velocity = (b - a) / dt;
             self.vel.add((r * e.velocity - velocity).norm_squared());
             let error = e.velocity - to_gt.inverse() * velocity;
@@ -641,12 +656,7 @@ pub fn score_run(
     gt: &GroundTruth,
     config: &EvalConfig,
 ) -> Result<Score, EvalError> {
-    let waypoints = match config.ground_truth {
-        GroundTruthKind::Dense => false,
-        GroundTruthKind::Waypoints => true,
-        GroundTruthKind::Auto => gt.sparse(),
-    };
-    if !waypoints {
+    if !config.ground_truth.scores_waypoints(|| gt.sparse()) {
         return evaluate(estimates, gt, config).map(|e| Score::Dense(e.metrics));
     }
     let mut w = Waypoints::default();
@@ -682,6 +692,16 @@ pub fn tum(frames: &[Frame], truth: bool) -> String {
 mod tests {
     use super::*;
 
+    /// `--ground-truth` forces a kind; `auto` goes by the spacing, asked only then.
+    #[test]
+    fn the_kind_decides_waypoints_and_auto_asks_the_spacing() {
+        let never = || -> bool { panic!("asked the spacing") };
+        assert!(!GroundTruthKind::Dense.scores_waypoints(never));
+        assert!(GroundTruthKind::Waypoints.scores_waypoints(never));
+        assert!(GroundTruthKind::Auto.scores_waypoints(|| true));
+        assert!(!GroundTruthKind::Auto.scores_waypoints(|| false));
+    }
+
     fn straight_gt(seconds: f64, speed: f64) -> GroundTruth {
         let poses = (0..=(seconds * 60.0) as i64)
             .map(|i| GtPose {
@@ -702,8 +722,8 @@ mod tests {
                 let t = k as f64 / 20.0;
                 Estimate {
                     stamp_ns: k * 50_000_000,
-                    window_first_ns: k * 50_000_000 - 497_500_000,
-                    window_last_ns: k * 50_000_000 + 497_500_000,
+                    span_first_ns: k * 50_000_000 - 497_500_000,
+                    span_last_ns: k * 50_000_000 + 497_500_000,
                     velocity: dir * speed,
                     position: dir * speed * (t - 0.5),
                     orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_game),
@@ -823,7 +843,7 @@ mod tests {
         let mut poses = gt.poses.iter().peekable();
         let mut longest = 0;
         for batch in run.chunks(64) {
-            let behind = batch[batch.len() - 1].window_last_ns;
+            let behind = batch[batch.len() - 1].span_last_ns;
             while let Some(p) = poses.next_if(|p| p.stamp_ns <= behind + 200_000_000) {
                 scorer.ground_truth(*p);
             }

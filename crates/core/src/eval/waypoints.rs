@@ -341,8 +341,8 @@ mod tests {
                 last = Some(p);
                 Estimate {
                     stamp_ns: k * 50_000_000,
-                    window_first_ns: k * 50_000_000 - 500_000_000,
-                    window_last_ns: k * 50_000_000 + 500_000_000,
+                    span_first_ns: k * 50_000_000 - 500_000_000,
+                    span_last_ns: k * 50_000_000 + 500_000_000,
                     velocity: v,
                     position: p,
                     orientation: UnitQuaternion::identity(),
