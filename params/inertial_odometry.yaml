@@ -2,8 +2,9 @@
 # These are the built-in defaults; a test keeps this file and the code in step.
 inertial_odometry:
   ros__parameters:
-    # Velocity source: zero (stand still), pdr (steps x 0.67 m), ronin-resnet or res2net-cbam.
-    # ronin-resnet is the default while it measures best on val (see README).
+    # Velocity source: zero (stand still), pdr (steps x 0.67 m), or a network: ronin-resnet,
+    # res2net-cbam (the paper's), ronin-lstm, ronin-tcn or ionet (the paper's baselines).
+    # ronin-resnet is the default: it measures best on val (see README).
     method: ronin-resnet
     pipeline:
       rate_hz: 200.0      # model rate the IMU is resampled to

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# The paper's Table I (issue 20): the paper network trained from random weights with its first
-# CBAM at p1, p2, p3 or p4, one declared budget and seed for all four, smaller than the shipped
-# network's (which no 2-core session can repeat four times): 20 epochs x 6,400 windows of
-# tyrex/train with the shipped recipe's augmentations (tilt 3, clip 0.3), lr 1e-3 cut by the
-# plateau schedule after 5 epochs without a better val loss, seed 21. Two placements side by
-# side at RAYON_NUM_THREADS=1 take 73 min each (2026-12-21, 2-core AMD EPYC, AVX2, no AVX-512 or
-# BF16; burn-flex trains under 2x faster on 2 threads than on 1, so the default 2 threads suits one
-# run alone). Its checkpoints (~290 MB) stay in runs/ablation/P, outside git; run the script again
+# The CBAM placement ablation, the paper's Table I: the paper network trained from random weights
+# with its first CBAM at p1, p2, p3 or p4, one declared budget and seed for all four, smaller
+# than the shipped network's (which a 2-core machine cannot repeat four times beside other
+# runs): 20 epochs x 6,400 windows of tyrex/train with the shipped recipe's augmentations (tilt
+# 3, clip 0.3), lr 1e-3 cut by the plateau schedule after 5 epochs without a better val loss,
+# seed 21. Two placements side by side at RAYON_NUM_THREADS=1 take 71-73 min each (2026-12-21,
+# 2-core AMD EPYC, AVX2, no AVX-512 or BF16; burn-flex trains under 2x faster on 2 threads than
+# on 1, so the default 2 threads suits one run alone). Its checkpoints (~290 MB) stay in runs/ablation/P, outside git; run the script again
 # on the same machine to resume. Finished, the run's best weights are scored with `eval` defaults
 # on both val sets, and its log and the two eval JSONs go to models/ablation/ (committed): the
 # figures of Table I. Only the best placement's weights would ship (as models/res2net-cbam.bpk,

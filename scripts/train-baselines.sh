@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
-# The paper's baselines trained as the shipped RoNIN-LSTM was (issue 20), in runs that outlast a
-# session: each run lives in models/training/RUN, and this script resumes it from the checkpoint
-# there when there is one. Ctrl-C (or SIGINT) stops it with a checkpoint; commit the run folder
-# (its epochs/ stay out of git) and the next session goes on from it.
+# Two of the paper's Table II baselines, RoNIN-TCN and IONet, trained as the shipped RoNIN-LSTM
+# was, in runs that outlast the machine they run on: each run lives in models/training/RUN, and
+# this script resumes it from the checkpoint there when there is one. Ctrl-C (or SIGINT) stops it
+# with a checkpoint; commit the run folder (its epochs/ stay out of git) and a later run of the
+# script, on any machine, goes on from it.
 #
 #   bash scripts/train-baselines.sh RUN        RUN: ronin-tcn, ionet (from random weights, 59
 #                                              epochs), ronin-tcn-legs, ionet-legs (then the
 #                                              ILC-legs fine-tune from the first run's best)
 #
 # One thread a run (two runs fit the 2-core machines side by side; RAYON_NUM_THREADS=2 for a run
-# alone). The log is models/training/RUN/train.log; the best weights,
-# models/training/RUN/NETWORK.bpk, ship by a copy into models/ (docs/networks.md).
+# alone). The log is models/training/RUN/train.log; the best weights are written to
+# models/training/RUN/NETWORK.bpk, and a legs run's ship by a copy into models/ (docs/networks.md;
+# the committed legs runs keep no copy: their best weights are models/NETWORK.bpk).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=${1:-}
