@@ -18,8 +18,8 @@ pub mod sources;
 // The library's modules keep their paths (`inertial_odometry::replay`, `::nets`, ...) whichever
 // crate of the workspace holds them.
 pub use inertial_odometry_core::{
-    ahrs, align, bag, eval, imu, integrate, msgs, output, pdr, pipeline, replay, report, resample,
-    rng, sim, velocity,
+    ahrs, align, bag, eval, imu, integrate, msgs, output, pdr, perturb, pipeline, replay, report,
+    resample, rng, sim, velocity,
 };
 pub use inertial_odometry_nets as nets;
 pub use inertial_odometry_nets::{dataset, train};

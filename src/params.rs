@@ -138,6 +138,7 @@ impl Params {
                 .collect::<Result<_, WeightsError>>()?,
             pipeline: self.pipeline.clone(),
             output: self.output.clone(),
+            perturbation: None,
         })
     }
 

@@ -15,6 +15,7 @@ use crate::bag::{Bag, Topics, find_bags};
 use crate::eval::{EvalConfig, GroundTruthKind, tum};
 use crate::nets::weights::{Architecture, load_info};
 use crate::params::Params;
+use crate::perturb::Perturbation;
 use crate::plot;
 use crate::replay::{OutputOptions, ReplayResult, Scoring, replay};
 use crate::report::{self, Row, Variant};
@@ -96,6 +97,14 @@ pub struct EvalArgs {
     /// form of models/velocity-error.json, which the twist covariance of zero and pdr reads).
     #[arg(long)]
     pub velocity_error: Option<PathBuf>,
+    /// The robustness check: also replay every bag under each of these comma-separated
+    /// perturbations of its IMU, e.g. bounce=0.5,gyro-bias=1, and print each method's error and
+    /// distance ratio under each beside the figures as recorded. NAME=VALUE, with NAME one of
+    /// bounce (the dynamic acceleration scaled), accel-gain, accel-bias (m/s^2), gyro-bias
+    /// (deg/s), accel-noise (m/s^2), gyro-noise (deg/s), lowpass (Hz), rate (Hz), jitter (ms)
+    /// or tilt (deg); docs/evaluation.md.
+    #[arg(long, value_delimiter = ',')]
+    pub perturb: Vec<Perturbation>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -164,41 +173,47 @@ fn parse_methods(list: &str) -> Result<Vec<MethodSpec>, CliError> {
 fn score(result: ReplayResult, common: &Common) -> Result<Vec<Row>, CliError> {
     let mut rows = Vec::new();
     let mut runs = Vec::new();
+    let bag = bag_label(&result);
     for run in result.runs {
         let Some(evaluation) = run.evaluation else {
             continue;
         };
-        let method = run.method;
+        let method = report::perturbed(&run.method.to_string(), result.perturbation.as_ref());
         let e = evaluation.map_err(|source| CliError::Eval {
             bag: result.bag.clone(),
             source,
         })?;
         if let Some(dir) = &common.tum {
-            let stem = dir.join(&result.bag);
+            // Named with format!, not with_extension: a perturbed bag's label has a dot.
             write_file(
-                &stem.with_extension(format!("{method}.tum")),
+                &dir.join(format!("{bag}.{method}.tum")),
                 &tum(&e.frames, false),
             )?;
-            write_file(&stem.with_extension("gt.tum"), &tum(&e.frames, true))?;
+            write_file(&dir.join(format!("{bag}.gt.tum")), &tum(&e.frames, true))?;
         }
         rows.push(Row {
             bag: result.bag.clone(),
-            method: method.to_string(),
+            method: method.clone(),
             metrics: e.score,
         });
         runs.push(plot::Run {
-            method: method.to_string(),
+            method,
             frames: e.frames,
         });
     }
     if let Some(dir) = &common.plot
         && !runs.is_empty()
     {
-        let path = dir.join(format!("{}.trajectory.svg", result.bag));
+        let path = dir.join(format!("{bag}.trajectory.svg"));
         create_dir(dir)?;
-        plot::trajectories(&result.bag, &runs, &path)?;
+        plot::trajectories(&bag, &runs, &path)?;
     }
     Ok(rows)
+}
+
+/// The bag's name, and the perturbation its IMU went through.
+fn bag_label(r: &ReplayResult) -> String {
+    report::perturbed(&r.bag, r.perturbation.as_ref())
 }
 
 fn summary_line(r: &ReplayResult) -> String {
@@ -207,7 +222,7 @@ fn summary_line(r: &ReplayResult) -> String {
         "{}: {} IMU messages over {:.1} s; dropped {} (non-finite {}, no orientation {}, \
          out of order {}), gaps {}, clock jumps back {}, accelerometer saturated {}, oriented by \
          the AHRS {}",
-        r.bag,
+        bag_label(r),
         r.imu_messages,
         r.imu_duration,
         c.dropped(),
@@ -221,6 +236,7 @@ fn summary_line(r: &ReplayResult) -> String {
     )
 }
 
+/// The tables on stdout, and the box plots when asked.
 fn emit(
     rows: &[Row],
     config: &EvalConfig,
@@ -228,12 +244,6 @@ fn emit(
     variants: &[Variant],
 ) -> Result<(), CliError> {
     print!("{}", report::text(rows, config, variants));
-    if let Some(path) = &common.json {
-        let text = serde_json::to_string_pretty(&report::json(rows, config, variants))
-            .unwrap_or_else(|_| "{}".into());
-        write_file(path, &text)?;
-        eprintln!("wrote {}", path.display());
-    }
     if let Some(dir) = &common.plot {
         create_dir(dir)?;
         plot::box_plots(rows, &dir.join("boxplots.svg"))?;
@@ -277,6 +287,9 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     let rows = score(result, &args.common)?;
     if !rows.is_empty() {
         emit(&rows, &scoring.config, &args.common, &[])?;
+        if let Some(path) = &args.common.json {
+            write_json(&rows, &scoring.config, &[], path)?;
+        }
     }
     if interrupted {
         return Err(CliError::Interrupted);
@@ -334,11 +347,32 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     }
     let topics = topics(&args.common);
     let interrupt = interrupt_flag();
-    let results = replay_all(&bags, &params, &methods, &topics, &scoring, &interrupt);
+    let jobs: Vec<(&PathBuf, Option<Perturbation>)> = bags
+        .iter()
+        .flat_map(|b| {
+            std::iter::once(None)
+                .chain(args.perturb.iter().copied().map(Some))
+                .map(move |p| (b, p))
+        })
+        .collect();
+    let results = replay_all(&jobs, &params, &methods, &topics, &scoring, &interrupt);
     let (rows, incomplete) = scored_rows(results, &topics, &args.common)?;
-    emit(&rows, &scoring.config, &args.common, &variants)?;
+    // The tables, plots and velocity errors are of the bags as recorded; the perturbed runs
+    // have their own table, and the JSON has every row.
+    let recorded: Vec<Row> = rows
+        .iter()
+        .filter(|r| !report::under_perturbation(&r.method, &args.perturb))
+        .cloned()
+        .collect();
+    emit(&recorded, &scoring.config, &args.common, &variants)?;
+    if !args.perturb.is_empty() {
+        print!("{}", report::robustness(&rows, &args.perturb));
+    }
+    if let Some(path) = &args.common.json {
+        write_json(&rows, &scoring.config, &variants, path)?;
+    }
     if let Some(path) = &args.velocity_error {
-        write_velocity_errors(&rows, path)?;
+        write_velocity_errors(&recorded, path)?;
     }
     if interrupt.load(Ordering::Relaxed) {
         return Err(CliError::Interrupted);
@@ -349,9 +383,10 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Every bag through every method, in bag order; `None` for a bag an interrupt left unread.
+/// Every bag through every method, once as recorded and once under each perturbation asked
+/// for, in bag order; `None` for a replay an interrupt left out.
 fn replay_all(
-    bags: &[PathBuf],
+    jobs: &[(&PathBuf, Option<Perturbation>)],
     params: &Params,
     methods: &[MethodSpec],
     topics: &Topics,
@@ -359,20 +394,21 @@ fn replay_all(
     interrupt: &AtomicBool,
 ) -> Vec<Option<Result<ReplayResult, CliError>>> {
     let bar = styled(
-        ProgressBar::new(bags.len() as u64),
+        ProgressBar::new(jobs.len() as u64),
         "{bar:30} {pos}/{len} bags [{elapsed}<{eta}] {msg}",
     );
     let finished = AtomicUsize::new(0);
     // Bags are independent: rayon spreads them over the cores, results kept in bag order.
-    let results = bags
+    let results = jobs
         .par_iter()
-        .map(|path| {
+        .map(|&(path, perturbation)| {
             if interrupt.load(Ordering::Relaxed) {
                 return None;
             }
             let r = (|| -> Result<ReplayResult, CliError> {
                 let bag = Bag::open(path)?;
-                let setup = params.setup(methods)?;
+                let mut setup = params.setup(methods)?;
+                setup.perturbation = perturbation;
                 Ok(replay(&bag, topics, setup, scoring, None, &mut |_| {
                     continue_unless(interrupt)
                 })?)
@@ -380,7 +416,8 @@ fn replay_all(
             if bar.is_hidden() {
                 // No terminal to draw the bar on: a line a bag, so a log shows the progress.
                 let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
-                eprintln!("{done}/{} bags: {}", bags.len(), path.display());
+                let label = report::perturbed(&path.display().to_string(), perturbation.as_ref());
+                eprintln!("{done}/{} bags: {label}", jobs.len());
             } else {
                 bar.inc(1);
             }
@@ -416,6 +453,20 @@ fn scored_rows(
         rows.extend(score(r, common)?);
     }
     Ok((rows, incomplete))
+}
+
+/// `--json`: every row and each method's summary.
+fn write_json(
+    rows: &[Row],
+    config: &EvalConfig,
+    variants: &[Variant],
+    path: &std::path::Path,
+) -> Result<(), CliError> {
+    let text = serde_json::to_string_pretty(&report::json(rows, config, variants))
+        .unwrap_or_else(|_| "{}".into());
+    write_file(path, &text)?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
 }
 
 /// `--velocity-error`: each method's pooled window velocity error, with the command that

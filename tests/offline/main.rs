@@ -16,5 +16,6 @@ mod networks;
 mod orientation;
 mod python_peers;
 mod replay;
+mod robustness;
 mod simulate;
 mod train_resume;

@@ -15,6 +15,7 @@ pub mod msgs;
 pub mod orientation;
 pub mod output;
 pub mod pdr;
+pub mod perturb;
 pub mod pipeline;
 pub mod replay;
 pub mod report;

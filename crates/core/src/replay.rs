@@ -15,6 +15,7 @@ use crate::eval::{EvalConfig, EvalError, Scored, Scorer};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::output::{NoMeasuredError, OutputConfig, Outputs, velocity_std};
+use crate::perturb::{Perturbation, Perturber};
 use crate::pipeline::{Counters, Estimate, Pipeline, PipelineConfig};
 use crate::velocity::{MethodSpec, VelocitySource};
 
@@ -32,6 +33,8 @@ pub struct Setup {
     pub pipeline: PipelineConfig,
     /// How the odometry is made: the output bag's, and the twist deviation checked in scoring.
     pub output: OutputConfig,
+    /// Applied to the bag's IMU before every pipeline (`eval --perturb`).
+    pub perturbation: Option<Perturbation>,
 }
 
 /// Where and how to write the output bag.
@@ -81,6 +84,8 @@ pub struct Run {
 #[derive(Debug)]
 pub struct ReplayResult {
     pub bag: String,
+    /// What the IMU went through before the pipelines.
+    pub perturbation: Option<Perturbation>,
     pub imu_messages: u64,
     /// IMU stream time covered, s.
     pub imu_duration: f64,
@@ -197,6 +202,9 @@ struct Replayer {
     imu_span: Option<(i64, i64)>,
     fresh: Vec<Estimate>,
     keep_estimates: bool,
+    perturber: Option<Perturber>,
+    /// What the perturber let out of the latest sample.
+    perturbed: Vec<ImuSample>,
 }
 
 impl Replayer {
@@ -218,13 +226,34 @@ impl Replayer {
     fn imu(&mut self, sample: &ImuSample) -> Result<(), BagError> {
         let t = sample.stamp_ns;
         self.imu_span = Some(self.imu_span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
-        self.each_pipeline(|p, out| {
-            p.push(sample, out);
-        })
+        let mut batch = std::mem::take(&mut self.perturbed);
+        batch.clear();
+        match &mut self.perturber {
+            Some(p) => p.push(sample, &mut batch),
+            None => batch.push(*sample),
+        }
+        let pushed = self.push_all(&batch);
+        self.perturbed = batch;
+        pushed
     }
 
-    /// End of the stream: the windows still batched in each pipeline.
+    fn push_all(&mut self, samples: &[ImuSample]) -> Result<(), BagError> {
+        for s in samples {
+            self.each_pipeline(|p, out| {
+                p.push(s, out);
+            })?;
+        }
+        Ok(())
+    }
+
+    /// End of the stream: the samples a perturbation still holds, then the windows still
+    /// batched in each pipeline.
     fn finish(&mut self) -> Result<(), BagError> {
+        let mut held = Vec::new();
+        if let Some(p) = &mut self.perturber {
+            p.finish(&mut held);
+        }
+        self.push_all(&held)?;
         self.each_pipeline(Pipeline::finish)
     }
 
@@ -312,6 +341,8 @@ pub fn replay(
         imu_span: None,
         fresh: Vec::new(),
         keep_estimates: scoring.keep_estimates,
+        perturber: setup.perturbation.map(Perturber::new),
+        perturbed: Vec::new(),
     };
     let mut stopped = None;
     let mut interrupted = false;
@@ -346,6 +377,7 @@ pub fn replay(
     let output = r.out.map(OutputBag::finish).transpose()?;
     Ok(ReplayResult {
         bag: bag.name(),
+        perturbation: setup.perturbation,
         imu_messages,
         imu_duration: r.imu_span.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
         counters,

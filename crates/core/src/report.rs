@@ -3,6 +3,7 @@
 use serde_json::{Map, Value, json};
 
 use crate::eval::{EvalConfig, Score};
+use crate::perturb::Perturbation;
 use crate::velocity::VelocityError;
 
 /// One scored bag under one method.
@@ -379,6 +380,68 @@ CBAM placement (Table I; mean, rank 1 = lowest)
             out.push_str(&format!("  {:>14}", format!("{x:.3} ({rank})")));
         }
         out.push('\n');
+    }
+    out
+}
+
+/// Joins a method's (or a bag's) label and the perturbation its IMU went through:
+/// `ronin-resnet+bounce=0.5`; the label alone when there is none.
+pub fn perturbed(label: &str, perturbation: Option<&Perturbation>) -> String {
+    match perturbation {
+        Some(p) => format!("{label}+{p}"),
+        None => label.to_string(),
+    }
+}
+
+/// Whether `label` names a run under one of `perturbations` (as [`perturbed`] writes it).
+pub fn under_perturbation(label: &str, perturbations: &[Perturbation]) -> bool {
+    perturbations
+        .iter()
+        .any(|p| label.ends_with(&format!("+{p}")))
+}
+
+/// The robustness check (`eval --perturb`): each method's mean trajectory error and median
+/// distance ratio on the bags as recorded, beside the same under each perturbation; one table
+/// per kind of ground truth.
+pub fn robustness(rows: &[Row], perturbations: &[Perturbation]) -> String {
+    let mut out = String::new();
+    for (kind, rows) in by_kind(rows) {
+        let clean: Vec<&str> = methods(&rows)
+            .into_iter()
+            .filter(|m| !under_perturbation(m, perturbations))
+            .collect();
+        if clean.is_empty() {
+            continue;
+        }
+        let mw = clean.iter().map(|m| m.len()).max().unwrap_or(0).max(12);
+        let error = match kind {
+            Kind::Dense => "ATE",
+            Kind::Waypoints => "waypoint ATE",
+        };
+        out.push_str(&format!(
+            "\nrobustness, {} (mean {error} m / median distance ratio)\n{:<mw$}  {:>16}",
+            kind.title(),
+            "method",
+            "as recorded"
+        ));
+        for p in perturbations {
+            out.push_str(&format!("  {:>16}", p.to_string()));
+        }
+        out.push('\n');
+        for method in clean {
+            out.push_str(&format!("{method:<mw$}"));
+            let labels = std::iter::once(None).chain(perturbations.iter().map(Some));
+            for label in labels.map(|p| perturbed(method, p)) {
+                let ate = mean_median(&rows, &label, |s| Some(s.ate()));
+                let ratio = mean_median(&rows, &label, |s| Some(s.distance_ratio()));
+                let cell = match (ate, ratio) {
+                    (Some((ate, _)), Some((_, ratio))) => format!("{ate:.3} / {ratio:.3}"),
+                    _ => "-".into(),
+                };
+                out.push_str(&format!("  {cell:>16}"));
+            }
+            out.push('\n');
+        }
     }
     out
 }

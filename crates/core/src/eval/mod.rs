@@ -283,6 +283,16 @@ impl Score {
         }
     }
 
+    /// The estimate's path length over the truth's: the horizontal lengths at the scored
+    /// frames, or between the fixes (NaN where the truth did not move).
+    pub fn distance_ratio(&self) -> f64 {
+        match self {
+            Score::Dense(m) if m.gt_length > 0.0 => m.length / m.gt_length,
+            Score::Dense(_) => f64::NAN,
+            Score::Waypoints(m) => m.distance_ratio,
+        }
+    }
+
     /// The trajectory error, m: the ATE, or the waypoint ATE.
     pub fn ate(&self) -> f64 {
         match self {
