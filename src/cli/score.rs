@@ -184,9 +184,10 @@ fn score(result: ReplayResult, common: &Common) -> Result<Vec<Row>, CliError> {
             source,
         })?;
         if let Some(dir) = &common.tum {
-            // Named with format!, not with_extension: a perturbed bag's label has a dot.
+            // Named with format!, not with_extension: a perturbed bag's label has a dot; a
+            // METHOD@FILE label's slashes would make folders.
             write_file(
-                &dir.join(format!("{bag}.{method}.tum")),
+                &dir.join(format!("{bag}.{}.tum", method.replace('/', "_"))),
                 &tum(&e.frames, false),
             )?;
             write_file(&dir.join(format!("{bag}.gt.tum")), &tum(&e.frames, true))?;

@@ -506,6 +506,7 @@ fn sequence_networks_replay_and_blend() {
         format!("ronin-lstm@{}", a.display()),
         format!("ronin-lstm@{}", b.display()),
     );
+    let tum = tempfile::tempdir().unwrap();
     let o = common::run_ok(&[
         "eval",
         demo,
@@ -513,7 +514,14 @@ fn sequence_networks_replay_and_blend() {
         &format!("{a_label},{b_label}"),
         "--params",
         params.to_str().unwrap(),
+        "--tum",
+        tum.path().to_str().unwrap(),
     ]);
+    // Their trajectories side by side too, the weights' paths flattened into the file names.
+    for label in [&a_label, &b_label] {
+        let name = format!("demo.{}.tum", label.replace('/', "_"));
+        assert!(tum.path().join(&name).is_file(), "no {name}");
+    }
     let text = String::from_utf8_lossy(&o.stdout);
     let summary = |label: &str| {
         // The summary row: "LABEL  mean / median ...".

@@ -19,7 +19,7 @@ fn cells(stdout: &str, method: &str) -> Vec<String> {
 
 /// The tables of the bags as recorded are a plain `eval`'s; beside them, each method's error and
 /// distance ratio under each perturbation: one that changes nothing (bounce=1) scores as
-/// recorded, a gyro bias does not. The JSON keeps every run under its label.
+/// recorded, a gyro bias does not. The JSON and the TUM files keep every run under its label.
 #[test]
 fn eval_perturb_scores_each_perturbation_beside_the_recording() {
     let walk = mall_walk();
@@ -36,6 +36,8 @@ fn eval_perturb_scores_each_perturbation_beside_the_recording() {
         "bounce=1,gyro-bias=2",
         "--json",
         json.to_str().unwrap(),
+        "--tum",
+        dir.path().to_str().unwrap(),
     ]);
     let plain = String::from_utf8(plain.stdout).unwrap();
     let stdout = String::from_utf8(perturbed.stdout).unwrap();
@@ -52,6 +54,14 @@ fn eval_perturb_scores_each_perturbation_beside_the_recording() {
     let rows = read_json(&json)["bags"].as_array().unwrap().clone();
     let methods: Vec<&str> = rows.iter().map(|r| r["method"].as_str().unwrap()).collect();
     assert_eq!(methods, ["pdr", "pdr+bounce=1", "pdr+gyro-bias=2"]);
+    // Each run's trajectory under its bag's and method's labels, dots and all.
+    for name in [
+        "mall-walk.pdr.tum",
+        "mall-walk+gyro-bias=2.gt.tum",
+        "mall-walk+gyro-bias=2.pdr+gyro-bias=2.tum",
+    ] {
+        assert!(dir.path().join(name).is_file(), "no {name}");
+    }
 }
 
 #[test]
