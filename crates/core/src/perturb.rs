@@ -9,6 +9,7 @@ use std::str::FromStr;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::imu::ImuSample;
+use crate::resample::period_ns;
 use crate::rng::Rng;
 
 /// Half the span of the moving mean that [`Perturbation::Bounce`] keeps, ns: the walk's mean
@@ -148,10 +149,6 @@ impl Perturber {
         }
     }
 
-    pub fn perturbation(&self) -> Perturbation {
-        self.perturbation
-    }
-
     /// Appends to `out` what `sample` lets out.
     pub fn push(&mut self, sample: &ImuSample, out: &mut Vec<ImuSample>) {
         let mut s = *sample;
@@ -164,7 +161,7 @@ impl Perturber {
             Perturbation::GyroNoise(std) => s.gyro += self.noise(std.to_radians()),
             Perturbation::LowPass(hz) => self.low_pass(&mut s, hz),
             Perturbation::Rate(hz) => {
-                let period = (1e9 / hz).round() as i64;
+                let period = period_ns(hz);
                 // A sample a little before its due stamp still counts, so jitter skips none.
                 let due = match self.mark_ns {
                     Some(due) if s.stamp_ns < due - period / 8 => return,

@@ -39,7 +39,7 @@ pub(super) fn draw_leg_groups(
     }
     // Its own stream, so that adding legs leaves the dense draws as they were.
     let mut rng = Rng::new(config.seed, epoch as u64, u64::MAX - 1);
-    let count = config.epoch_windows / config.batch_size * config.leg_groups;
+    let count = config.batches() * config.leg_groups;
     (0..count)
         .map(|_| {
             let sequence = with_legs[rng.below(with_legs.len())];

@@ -98,6 +98,13 @@ pub struct TrainConfig {
     pub heading_weight: f64,
 }
 
+impl TrainConfig {
+    /// Batches an epoch: whole ones, the draws' remainder left out.
+    pub fn batches(&self) -> usize {
+        self.epoch_windows / self.batch_size
+    }
+}
+
 fn default_adam_epsilon() -> f64 {
     1e-5
 }
@@ -434,7 +441,7 @@ impl Run {
         stop: &AtomicBool,
         progress: &mut dyn FnMut(usize, usize),
     ) -> (Self, bool) {
-        let batches = config.epoch_windows / config.batch_size;
+        let batches = config.batches();
         let epoch = self.state.epoch;
         let draws = draw_epoch(&data.train, &data.windows, config, epoch);
         let leg_groups = draw_leg_groups(&data.train, config, epoch);
@@ -479,7 +486,7 @@ impl Run {
         let state = &mut self.state;
         let entry = EpochLog {
             epoch: state.epoch,
-            train_loss: state.partial_loss / (config.epoch_windows / config.batch_size) as f64,
+            train_loss: state.partial_loss / config.batches() as f64,
             val_loss: v.loss,
             val_ate: v.ate,
             val_vel_rmse: v.vel_rmse,
