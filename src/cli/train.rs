@@ -12,7 +12,7 @@ use super::{CliError, create_dir, on_interrupt, styled};
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, TrainDevice};
 use crate::pipeline::PipelineConfig;
-use crate::train::{BlendValidation, TrainConfig, blend, train};
+use crate::train::{BlendValidation, Range, TrainConfig, blend, train};
 
 /// The `train` command's options: a run's [`TrainConfig`] but for the pipeline, which stays at
 /// its defaults.
@@ -75,6 +75,16 @@ pub struct TrainOptions {
     /// match: walkers of other cadences; 0: the paper's recipe.
     #[arg(long, default_value = "0", value_parser = share)]
     augment_stretch: f64,
+    /// Scale each window's dynamic acceleration (world frame, less its 2 s centred mean) by a
+    /// factor drawn log-uniformly from MIN,MAX (e.g. 0.25,2), the target unchanged: the same
+    /// walk with the phone held more gently or loosely, as `eval --perturb bounce=K` replays
+    /// it; none: the paper's recipe.
+    #[arg(long, value_name = "MIN,MAX")]
+    augment_bounce: Option<Range>,
+    /// Leave out of training and validation every bag whose name holds this (repeatable, e.g.
+    /// Nexus5 or _AR): a phone or carry mode held out, to score on after.
+    #[arg(long, value_name = "PATTERN")]
+    exclude: Vec<String>,
     /// Also save each epoch's weights as OUT/epochs/NETWORK-epNNN.bpk (f16, as shipped), to
     /// select by a full `eval --params` rather than by the validation loss.
     #[arg(long)]
@@ -128,6 +138,8 @@ impl From<TrainOptions> for TrainConfig {
             augment_clip: o.augment_clip,
             augment_spin: o.augment_spin,
             augment_stretch: o.augment_stretch,
+            augment_bounce: o.augment_bounce,
+            exclude: o.exclude,
             keep_epochs: o.keep_epochs,
             waypoint_train_dir: o.waypoint_train_dir,
             waypoint_val_dir: o.waypoint_val_dir,

@@ -12,7 +12,7 @@ use burn::tensor::Distribution;
 use inertial_odometry::nets::weights::{self, Architecture};
 use inertial_odometry::nets::{RoninResNetConfig, TrainDevice, inference_device};
 use inertial_odometry::pipeline::PipelineConfig;
-use inertial_odometry::train::{TrainConfig, TrainState, train};
+use inertial_odometry::train::{Range, TrainConfig, TrainState, train};
 
 /// Training draws dropout masks and initial weights from the device's one random stream, which
 /// a second training in the same process would interleave with: the tests take turns.
@@ -54,6 +54,11 @@ fn config(root: &Path) -> TrainConfig {
         augment_clip: 0.5,
         augment_spin: 4.0,
         augment_stretch: 0.2,
+        augment_bounce: Some(Range {
+            min: 0.25,
+            max: 2.0,
+        }),
+        exclude: Vec::new(),
         keep_epochs: true,
         waypoint_train_dir: None,
         waypoint_val_dir: None,
@@ -151,9 +156,10 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
     let mut config = config(root.path());
     config.epochs = 1;
     config.learning_rate = 0.0;
-    // The shipped weights never saw a stretched window: a pace they were not trained on would
-    // blur what the frozen loss shows.
+    // The shipped weights never saw a stretched or bounce-scaled window: a pace or hold they
+    // were not trained on would blur what the frozen loss shows.
     config.augment_stretch = 0.0;
+    config.augment_bounce = None;
     let shipped =
         std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/ronin-resnet.bpk");
     let train_loss = |config: &TrainConfig, dir: &str| {
@@ -186,6 +192,16 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
     let err = refusal(&other, &root.path().join("other"), TrainDevice::Cpu);
     assert!(
         err.contains("res2net-cbam.bpk") && err.contains("ronin-resnet"),
+        "{err}"
+    );
+    // A held-out pattern that leaves no training bag is refused with the folder and pattern.
+    let excluded = TrainConfig {
+        exclude: vec!["Jakob_iPhone5_Dist".into()],
+        ..config.clone()
+    };
+    let err = refusal(&excluded, &root.path().join("excluded"), TrainDevice::Cpu);
+    assert!(
+        err.contains("train: every bag left out") && err.contains("Jakob_iPhone5_Dist"),
         "{err}"
     );
     // A build without the cuda feature says how to get one, before reading any bag.

@@ -16,6 +16,28 @@ use crate::rng::Rng;
 /// acceleration over 2 s, centred, is its slow part; the rest is the bounce of each step.
 const BOUNCE_HALF_SPAN_NS: i64 = 1_000_000_000;
 
+/// The slow part of a walk's world-frame acceleration that [`Perturbation::Bounce`] keeps: at
+/// each sample, the mean of the samples within [`BOUNCE_HALF_SPAN_NS`] either side. Training's
+/// bounce augmentation scales around it, so that what it teaches is what `eval` checks.
+/// `stamps` must be sorted.
+pub fn slow_acceleration(stamps: &[i64], world: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+    let (mut lo, mut hi, mut sum) = (0, 0, Vector3::zeros());
+    stamps
+        .iter()
+        .map(|&t| {
+            while hi < stamps.len() && stamps[hi] - t <= BOUNCE_HALF_SPAN_NS {
+                sum += world[hi];
+                hi += 1;
+            }
+            while t - stamps[lo] > BOUNCE_HALF_SPAN_NS {
+                sum -= world[lo];
+                lo += 1;
+            }
+            sum / (hi - lo) as f64
+        })
+        .collect()
+}
+
 /// One perturbation and its size.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Perturbation {
@@ -344,6 +366,21 @@ mod tests {
         let same = run("bounce=1", &clean);
         for (a, b) in clean.iter().zip(&same) {
             assert!((a.accel - b.accel).norm() < 1e-9);
+        }
+    }
+
+    /// Training's slow part is the one the perturbation scales around: a window's bounce
+    /// scaled by hand around it is what the perturber makes of the whole stream.
+    #[test]
+    fn slow_acceleration_is_what_bounce_keeps() {
+        let clean = walk();
+        let stamps: Vec<i64> = clean.iter().map(|s| s.stamp_ns).collect();
+        let worlds: Vec<Vector3<f64>> = clean.iter().map(world).collect();
+        let slow = slow_acceleration(&stamps, &worlds);
+        let out = run("bounce=0.4", &clean);
+        for i in 0..clean.len() {
+            let by_hand = slow[i] + (worlds[i] - slow[i]) * 0.4;
+            assert!((by_hand - world(&out[i])).norm() < 1e-9, "sample {i}");
         }
     }
 

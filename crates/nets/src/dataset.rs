@@ -19,6 +19,7 @@ use inertial_odometry_core::eval::{GroundTruth, GtPose};
 use inertial_odometry_core::imu::GRAVITY;
 use inertial_odometry_core::integrate::Integrator;
 use inertial_odometry_core::orientation::Orienter;
+use inertial_odometry_core::perturb::slow_acceleration;
 use inertial_odometry_core::pipeline::{Estimate, PipelineConfig};
 use inertial_odometry_core::resample::Resampler;
 
@@ -26,6 +27,9 @@ use inertial_odometry_core::resample::Resampler;
 pub struct Sequence {
     pub name: String,
     pub samples: Vec<AlignedSample>,
+    /// The slow part of each grid sample's world-frame acceleration, which the bounce
+    /// augmentation scales around ([`slow_acceleration`]).
+    slow: Vec<Vector3<f64>>,
     /// Ground-truth horizontal position at each grid sample.
     gt_position: Vec<Option<Vector2<f64>>>,
     /// Yaw from the game-rotation-vector frame to the mocap frame at each grid sample.
@@ -108,6 +112,7 @@ impl Sequence {
         };
         Ok(Sequence {
             name: bag.name(),
+            slow: slow_of(&samples),
             samples,
             gt_position,
             gt_yaw,
@@ -175,15 +180,19 @@ impl Sequence {
         let t0 = self.samples[start].stamp_ns;
         let rotated: Vec<[f64; 6]> = (0..window)
             .map(|k| {
-                let p = self.sample_at(start, span, k as f64 * pace);
+                let (p, slow) = self.sample_at(start, span, k as f64 * pace);
+                let accel = match augment.bounce {
+                    Some(k) => slow + (p.accel - slow) * k,
+                    None => p.accel,
+                };
                 // The stretched walk: rates scale by the pace, accelerations beside gravity by its
                 // square.
                 let accel = match augment.span {
                     Some(_) => {
                         let gravity = Vector3::z() * GRAVITY;
-                        (p.accel - gravity) * (pace * pace) + gravity
+                        (accel - gravity) * (pace * pace) + gravity
                     }
-                    None => p.accel,
+                    None => accel,
                 };
                 let accel = match augment.clip {
                     Some(range) => {
@@ -204,18 +213,16 @@ impl Sequence {
         }
     }
 
-    /// The sample `x` grid steps (fractional) into the `span` samples from `start`: rates and
-    /// accelerations interpolated linearly, the orientation of the nearer sample (it only
-    /// places the clipping axes). Whole `x` returns the grid sample itself.
-    fn sample_at(&self, start: usize, span: usize, x: f64) -> AlignedSample {
+    /// The sample `x` grid steps (fractional) into the `span` samples from `start`, with its
+    /// slow acceleration: rates and accelerations interpolated linearly, the orientation of the
+    /// nearer sample (it only places the clipping axes). Whole `x` returns the grid sample itself.
+    fn sample_at(&self, start: usize, span: usize, x: f64) -> (AlignedSample, Vector3<f64>) {
         let i = (x.floor() as usize).min(span.saturating_sub(2));
         let f = x - i as f64;
-        let (a, b) = (
-            &self.samples[start + i],
-            &self.samples[start + (i + 1).min(span - 1)],
-        );
+        let (ia, ib) = (start + i, start + (i + 1).min(span - 1));
+        let (a, b) = (&self.samples[ia], &self.samples[ib]);
         let lerp = |u: Vector3<f64>, v: Vector3<f64>| u * (1.0 - f) + v * f;
-        AlignedSample {
+        let sample = AlignedSample {
             stamp_ns: a.stamp_ns + ((b.stamp_ns - a.stamp_ns) as f64 * f).round() as i64,
             gyro: lerp(a.gyro, b.gyro),
             accel: lerp(a.accel, b.accel),
@@ -224,8 +231,15 @@ impl Sequence {
             } else {
                 b.orientation
             },
-        }
+        };
+        (sample, lerp(self.slow[ia], self.slow[ib]))
     }
+}
+
+fn slow_of(samples: &[AlignedSample]) -> Vec<Vector3<f64>> {
+    let stamps: Vec<i64> = samples.iter().map(|s| s.stamp_ns).collect();
+    let world: Vec<Vector3<f64>> = samples.iter().map(|s| s.accel).collect();
+    slow_acceleration(&stamps, &world)
 }
 
 /// Legs between consecutive fixes whose windows lie on the grid without a hole. A window may
@@ -271,8 +285,8 @@ fn legs(samples: &[AlignedSample], gt: &GroundTruth, config: &PipelineConfig) ->
 }
 
 /// What training does to a window's input. The yaw turns the target too (the heading is
-/// arbitrary), and the stretch scales it; the tilt, the clipping and the spin do not (they
-/// imitate sensor faults and carry motions the target does not see).
+/// arbitrary), and the stretch scales it; the tilt, the clipping, the spin and the bounce do not
+/// (they imitate sensor faults, carry motions and holds the target does not see).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Augment {
     /// About the vertical, rad.
@@ -290,6 +304,10 @@ pub struct Augment {
     /// resampled to `window`: the same walk faster (a longer span) or slower. Rates and the
     /// target scale by the span ratio, accelerations beside gravity by its square.
     pub span: Option<usize>,
+    /// The dynamic part of the acceleration (world frame, less its slow part) scaled by this: the
+    /// same walk with the phone held more gently (< 1) or more loosely (> 1), as
+    /// `eval --perturb bounce=K` replays it.
+    pub bounce: Option<f64>,
 }
 
 /// A rotation rate about the vertical, `amplitude * sin(TAU * hz * t + phase)`, rad/s.
@@ -355,6 +373,7 @@ mod tests {
                 .map(|s| ground_truth.position_at(s.stamp_ns))
                 .collect(),
             gt_yaw: samples.iter().map(|_| Some(offset)).collect(),
+            slow: slow_of(&samples),
             samples,
             ground_truth,
             legs: Vec::new(),
@@ -481,6 +500,36 @@ mod tests {
         for ch in [0, 1, 3, 4, 5] {
             assert_eq!(spun[ch * 200..][..200], plain[ch * 200..][..200]);
         }
+    }
+
+    /// The bounce scales the vertical 2 Hz step around the walk's slow part and leaves the
+    /// horizontal acceleration (steady here) and the gyro as they are.
+    #[test]
+    fn bounce_scales_the_steps_only() {
+        let mut s = sequence();
+        for p in s.samples.iter_mut() {
+            let t = p.stamp_ns as f64 * 1e-9;
+            p.accel.z = 9.8 + 2.0 * (std::f64::consts::TAU * 2.0 * t).sin();
+        }
+        s.slow = slow_of(&s.samples);
+        let (mut plain, mut gentle) = (Vec::new(), Vec::new());
+        s.write_input(100, 200, &Augment::default(), &mut plain);
+        let bounce = Augment {
+            bounce: Some(0.3),
+            ..Augment::default()
+        };
+        s.write_input(100, 200, &bounce, &mut gentle);
+        for k in 0..200 {
+            let slow = s.slow[100 + k].z;
+            let expected = slow + (plain[1000 + k] as f64 - slow) * 0.3;
+            assert!(
+                (gentle[1000 + k] as f64 - expected).abs() < 1e-5,
+                "sample {k}"
+            );
+        }
+        // Samples 100..300 hold the whole 2 s around each centre: the slow part is 9.8 there.
+        assert!((s.slow[200].z - 9.8).abs() < 1e-9);
+        assert_eq!(gentle[..1000], plain[..1000]);
     }
 
     #[test]

@@ -36,7 +36,7 @@ pub fn blend(
     let (net, mut info) = weights::interpolate((from, expected), toward, t)?;
     let pipeline = PipelineConfig::default();
     let dirs: Vec<&Path> = validation.dirs.iter().map(PathBuf::as_path).collect();
-    let (sequences, windows) = load_validation(&dirs, &pipeline, validation.stride, log)?;
+    let (sequences, windows) = load_validation(&dirs, &pipeline, validation.stride, &[], log)?;
     let v = validate(
         &net,
         &sequences,

@@ -110,7 +110,7 @@ pub(super) fn draw_epoch(
         .collect()
 }
 
-/// A window's tilt, clipping and spin, as asked for (no yaw, no stretch).
+/// A window's tilt, clipping, spin and bounce, as asked for (no yaw, no stretch).
 pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
     let tilt = if config.augment_tilt > 0.0 {
         let axis = rng.unit() * std::f64::consts::TAU;
@@ -126,10 +126,14 @@ pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
         hz: rng.uniform(SPIN_HZ.start, SPIN_HZ.end),
         phase: rng.unit() * std::f64::consts::TAU,
     });
+    let bounce = config
+        .augment_bounce
+        .map(|r| rng.uniform(r.min.ln(), r.max.ln()).exp());
     Augment {
         tilt,
         clip,
         spin,
+        bounce,
         ..Augment::default()
     }
 }

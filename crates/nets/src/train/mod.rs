@@ -75,6 +75,14 @@ pub struct TrainConfig {
     pub augment_spin: f64,
     #[serde(default)]
     pub augment_stretch: f64,
+    /// Each window's dynamic acceleration scaled by a factor drawn log-uniformly from this range
+    /// ([`crate::dataset::Augment::bounce`]); none in the paper's recipe.
+    #[serde(default)]
+    pub augment_bounce: Option<Range>,
+    /// Bags whose name holds any of these left out of training and validation: a phone or a
+    /// carry mode held out, to score on it after.
+    #[serde(default)]
+    pub exclude: Vec<String>,
     /// Save every epoch's weights beside the best.
     #[serde(default)]
     pub keep_epochs: bool,
@@ -102,6 +110,29 @@ impl TrainConfig {
     /// Batches an epoch: whole ones, the draws' remainder left out.
     pub fn batches(&self) -> usize {
         self.epoch_windows / self.batch_size
+    }
+}
+
+/// A closed range of positive factors, `MIN,MAX` on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Range {
+    pub min: f64,
+    pub max: f64,
+}
+
+impl std::str::FromStr for Range {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?}: MIN,MAX with 0 < MIN <= MAX, e.g. 0.25,2");
+        let (min, max) = s.split_once(',').ok_or_else(bad)?;
+        let (min, max) = (
+            min.trim().parse::<f64>().map_err(|_| bad())?,
+            max.trim().parse::<f64>().map_err(|_| bad())?,
+        );
+        (min > 0.0 && min <= max && max.is_finite())
+            .then_some(Range { min, max })
+            .ok_or_else(bad)
     }
 }
 
@@ -199,28 +230,51 @@ impl EpochLog {
     }
 }
 
-/// Bags below `dir` loaded as training sequences.
+/// Bags below `dir` loaded as training sequences, but those whose file name holds any of
+/// `exclude`.
 pub(super) fn load_sequences(
     dir: &Path,
     pipeline: &PipelineConfig,
+    exclude: &[String],
     log: &mut dyn FnMut(&str),
 ) -> Result<Vec<Sequence>, TrainError> {
     let topics = Topics::default();
     let mut out = Vec::new();
+    let mut left_out = 0;
     for path in find_bags(dir)? {
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        if exclude
+            .iter()
+            .any(|pattern| name.contains(pattern.as_str()))
+        {
+            left_out += 1;
+            continue;
+        }
         out.push(Sequence::load(&path, &topics, pipeline)?);
     }
     let legs: usize = out.iter().map(|s| s.legs.len()).sum();
     log(&format!(
-        "{}: {} bags{}",
+        "{}: {} bags{}{}",
         dir.display(),
         out.len(),
         if legs > 0 {
             format!(", {legs} waypoint legs")
         } else {
             String::new()
+        },
+        if left_out > 0 {
+            format!(" ({left_out} left out: {})", exclude.join(", "))
+        } else {
+            String::new()
         }
     ));
+    if out.is_empty() && left_out > 0 {
+        return Err(TrainError::Config(format!(
+            "{}: every bag left out by --exclude {}",
+            dir.display(),
+            exclude.join(", ")
+        )));
+    }
     if out.is_empty() {
         return Err(TrainError::NoData(dir.to_path_buf()));
     }
@@ -236,11 +290,12 @@ pub(super) fn load_validation(
     dirs: &[&Path],
     pipeline: &PipelineConfig,
     stride: usize,
+    exclude: &[String],
     log: &mut dyn FnMut(&str),
 ) -> Result<(Vec<Sequence>, Vec<Vec<usize>>), TrainError> {
     let mut sequences = Vec::new();
     for dir in dirs {
-        sequences.extend(load_sequences(dir, pipeline, log)?);
+        sequences.extend(load_sequences(dir, pipeline, exclude, log)?);
     }
     let windows = sequences
         .iter()
@@ -324,15 +379,16 @@ struct TrainingData {
 
 impl TrainingData {
     fn load(config: &TrainConfig, log: &mut dyn FnMut(&str)) -> Result<Self, TrainError> {
-        let mut train = load_sequences(&config.train_dir, &config.pipeline, log)?;
+        let (pipeline, exclude) = (&config.pipeline, &config.exclude);
+        let mut train = load_sequences(&config.train_dir, pipeline, exclude, log)?;
         if let Some(dir) = &config.waypoint_train_dir {
-            train.extend(load_sequences(dir, &config.pipeline, log)?);
+            train.extend(load_sequences(dir, pipeline, exclude, log)?);
         }
         let val_dirs: Vec<&Path> = std::iter::once(config.val_dir.as_path())
             .chain(config.waypoint_val_dir.as_deref())
             .collect();
         let (val, val_windows) =
-            load_validation(&val_dirs, &config.pipeline, config.val_stride, log)?;
+            load_validation(&val_dirs, pipeline, config.val_stride, exclude, log)?;
         let period = config.pipeline.period_ns();
         let windows: Vec<WindowRef> = train
             .iter()
@@ -533,5 +589,25 @@ impl Run {
 
     fn save(&self, files: &Files) -> Result<(), TrainError> {
         save_checkpoint(files, &self.net, &self.optim, &self.state)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Range;
+
+    #[test]
+    fn ranges_parse_and_bad_ones_say_what_is_wanted() {
+        assert_eq!(
+            "0.25, 2".parse::<Range>(),
+            Ok(Range {
+                min: 0.25,
+                max: 2.0
+            })
+        );
+        for bad in ["2", "0,1", "2,1", "a,b", "0.5,inf", "-1,1"] {
+            let e = bad.parse::<Range>().unwrap_err();
+            assert!(e.contains(bad) && e.contains("MIN,MAX"), "{e}");
+        }
     }
 }
