@@ -81,6 +81,11 @@ pub struct TrainOptions {
     /// it; none: the paper's recipe.
     #[arg(long, value_name = "MIN,MAX")]
     augment_bounce: Option<Range>,
+    /// Scale each window's whole accelerometer, gravity too, by a factor from 1/(1 + SHARE) to
+    /// 1 + SHARE (log-uniform; 0.1: a phone's scale off by up to 10 %), as `eval --perturb
+    /// accel-gain=G` replays it; 0: the paper's recipe.
+    #[arg(long, default_value = "0", value_parser = share)]
+    augment_gain: f64,
     /// Leave out of training and validation every bag whose name holds this (repeatable, e.g.
     /// Nexus5 or _AR): a phone or carry mode held out, to score on after.
     #[arg(long, value_name = "PATTERN")]
@@ -139,6 +144,7 @@ impl From<TrainOptions> for TrainConfig {
             augment_spin: o.augment_spin,
             augment_stretch: o.augment_stretch,
             augment_bounce: o.augment_bounce,
+            augment_gain: o.augment_gain,
             exclude: o.exclude,
             keep_epochs: o.keep_epochs,
             waypoint_train_dir: o.waypoint_train_dir,

@@ -58,6 +58,7 @@ fn config(root: &Path) -> TrainConfig {
             min: 0.25,
             max: 2.0,
         }),
+        augment_gain: 0.1,
         exclude: Vec::new(),
         keep_epochs: true,
         waypoint_train_dir: None,
@@ -156,10 +157,11 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
     let mut config = config(root.path());
     config.epochs = 1;
     config.learning_rate = 0.0;
-    // The shipped weights never saw a stretched or bounce-scaled window: a pace or hold they
-    // were not trained on would blur what the frozen loss shows.
+    // The recording as it is: a pace or a sensor scale the shipped weights were not trained on
+    // would blur what the frozen loss shows.
     config.augment_stretch = 0.0;
     config.augment_bounce = None;
+    config.augment_gain = 0.0;
     let shipped =
         std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/ronin-resnet.bpk");
     let train_loss = |config: &TrainConfig, dir: &str| {

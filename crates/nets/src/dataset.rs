@@ -194,6 +194,7 @@ impl Sequence {
                     }
                     None => accel,
                 };
+                let accel = accel * augment.gain.unwrap_or(1.0);
                 let accel = match augment.clip {
                     Some(range) => {
                         let body = p.orientation.inverse() * accel;
@@ -285,8 +286,8 @@ fn legs(samples: &[AlignedSample], gt: &GroundTruth, config: &PipelineConfig) ->
 }
 
 /// What training does to a window's input. The yaw turns the target too (the heading is
-/// arbitrary), and the stretch scales it; the tilt, the clipping, the spin and the bounce do not
-/// (they imitate sensor faults, carry motions and holds the target does not see).
+/// arbitrary), and the stretch scales it; the tilt, the clipping, the spin, the bounce and the
+/// gain do not (they imitate sensor faults, carry motions and holds the target does not see).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Augment {
     /// About the vertical, rad.
@@ -308,6 +309,10 @@ pub struct Augment {
     /// same walk with the phone held more gently (< 1) or more loosely (> 1), as
     /// `eval --perturb bounce=K` replays it.
     pub bounce: Option<f64>,
+    /// The whole accelerometer, gravity too, scaled by this (before any clipping, as a sensor
+    /// saturates what its gain gives): a phone's uncalibrated scale, as `eval --perturb
+    /// accel-gain=G` replays it.
+    pub gain: Option<f64>,
 }
 
 /// A rotation rate about the vertical, `amplitude * sin(TAU * hz * t + phase)`, rad/s.
@@ -530,6 +535,24 @@ mod tests {
         // Samples 100..300 hold the whole 2 s around each centre: the slow part is 9.8 there.
         assert!((s.slow[200].z - 9.8).abs() < 1e-9);
         assert_eq!(gentle[..1000], plain[..1000]);
+    }
+
+    #[test]
+    fn gain_scales_the_whole_accelerometer_only() {
+        let s = sequence();
+        let (mut plain, mut scaled) = (Vec::new(), Vec::new());
+        s.write_input(0, 200, &Augment::default(), &mut plain);
+        let gain = Augment {
+            gain: Some(0.9),
+            ..Augment::default()
+        };
+        s.write_input(0, 200, &gain, &mut scaled);
+        assert_eq!(scaled[..600], plain[..600]);
+        for (a, b) in plain[600..].iter().zip(&scaled[600..]) {
+            assert!((b - a * 0.9).abs() < 1e-5, "{a} {b}");
+        }
+        // Gravity scales with it: 9.8 reads 8.82.
+        assert!((scaled[1000] - 8.82).abs() < 1e-5);
     }
 
     #[test]

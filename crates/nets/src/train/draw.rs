@@ -110,7 +110,7 @@ pub(super) fn draw_epoch(
         .collect()
 }
 
-/// A window's tilt, clipping, spin and bounce, as asked for (no yaw, no stretch).
+/// A window's tilt, clipping, spin, bounce and gain, as asked for (no yaw, no stretch).
 pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
     let tilt = if config.augment_tilt > 0.0 {
         let axis = rng.unit() * std::f64::consts::TAU;
@@ -129,11 +129,16 @@ pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
     let bounce = config
         .augment_bounce
         .map(|r| rng.uniform(r.min.ln(), r.max.ln()).exp());
+    let gain = (config.augment_gain > 0.0).then(|| {
+        let most = (1.0 + config.augment_gain).ln();
+        rng.uniform(-most, most).exp()
+    });
     Augment {
         tilt,
         clip,
         spin,
         bounce,
+        gain,
         ..Augment::default()
     }
 }

@@ -79,6 +79,10 @@ pub struct TrainConfig {
     /// ([`crate::dataset::Augment::bounce`]); none in the paper's recipe.
     #[serde(default)]
     pub augment_bounce: Option<Range>,
+    /// Each window's accelerometer scaled by a factor from 1 / (1 + this) to 1 + this,
+    /// log-uniformly ([`crate::dataset::Augment::gain`]); 0 in the paper's recipe.
+    #[serde(default)]
+    pub augment_gain: f64,
     /// Bags whose name holds any of these left out of training and validation: a phone or a
     /// carry mode held out, to score on it after.
     #[serde(default)]
