@@ -182,7 +182,7 @@ impl Sequence {
             .map(|k| {
                 let (p, slow) = self.sample_at(start, span, k as f64 * pace);
                 let accel = match augment.bounce {
-                    Some(k) => slow + (p.accel - slow) * k,
+                    Some(factor) => slow + (p.accel - slow) * factor,
                     None => p.accel,
                 };
                 // The stretched walk: rates scale by the pace, accelerations beside gravity by its
