@@ -16,6 +16,11 @@ inertial_odometry:
       # AHRS always) or auto (the AHRS for the first 3 s while the message's may be settling, then
       # the message's in the AHRS's yaw until one says it has none, then the AHRS).
       orientation_source: auto
+      ahrs:                 # the built-in AHRS (ahrs, and auto's first seconds)
+        gain: 0.5           # 1/s, pulling the tilt towards gravity
+        settle_gain: 10.0   # 1/s, while it settles: the first settle_time s and after a hole
+        settle_time: 2.0    # s
+        rejection_deg: 10.0 # no correction while the specific force is further off gravity
     pdr:
       step_length: 0.67   # m per step (the paper's baseline)
       peak_threshold: 0.5 # m/s^2 above gravity, after the low-pass
@@ -41,3 +46,11 @@ inertial_odometry:
     node:
       imu_queue_depth: 200  # best-effort /imu subscription: 1 s at 200 Hz before a stall drops samples
       odom_queue_depth: 100 # reliable /odom publisher
+      no_imu_warning_period: 5.0  # s without IMU before a warning, and between warnings
+    inference:
+      # auto: INERTIAL_ODOMETRY_KERNEL if set, else the fastest this CPU has (avx512, avx2,
+      # portable); burn: burn's own modules (the reference, slower).
+      kernel: auto
+      precision: auto       # auto: bf16 products where AVX512_BF16 and the avx512 kernel run; f32
+      yaw_ensemble: 4       # velocities averaged over the input turned by 360/N degree steps
+      yaw_mode: cycle       # cycle: one turn a window, the last N averaged; each: N passes a window

@@ -29,13 +29,13 @@ pub struct Params {
     pub weights: WeightsPaths,
     /// The live node's queues and watchdog (replay ignores them).
     pub node: NodeConfig,
-    /// How the networks run: the command line's `--kernel`, `--precision`, `--yaw-ensemble` and
-    /// `--yaw-mode`.
-    #[serde(skip)]
+    /// How the networks run (section `inference:`, spelt by name: `kernel: auto`).
+    #[serde(with = "inference_section")]
     pub inference: Inference,
 }
 
-/// The live node's own parameters (section `node:`): its queues (replay ignores them).
+/// The live node's own parameters (section `node:`): its queues and watchdog (replay ignores
+/// them).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NodeConfig {
@@ -43,6 +43,8 @@ pub struct NodeConfig {
     pub imu_queue_depth: usize,
     /// Depth of the reliable `odom` publisher, messages.
     pub odom_queue_depth: usize,
+    /// Wall-clock seconds without IMU before a warning, and between repeated warnings.
+    pub no_imu_warning_period: f64,
 }
 
 impl Default for NodeConfig {
@@ -50,7 +52,58 @@ impl Default for NodeConfig {
         NodeConfig {
             imu_queue_depth: 200,
             odom_queue_depth: 100,
+            no_imu_warning_period: 5.0,
         }
+    }
+}
+
+/// [`Inference`] as the parameter file and the ROS parameters spell it: each choice by name.
+mod inference_section {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer, de::Error};
+
+    use crate::nets::source::{Inference, Runner};
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Section {
+        /// auto (INERTIAL_ODOMETRY_KERNEL if set, else the fastest this CPU has), avx512, avx2,
+        /// portable or burn.
+        kernel: String,
+        precision: String,
+        yaw_ensemble: usize,
+        yaw_mode: String,
+    }
+
+    impl Default for Section {
+        fn default() -> Self {
+            let d = Inference::default();
+            Section {
+                kernel: "auto".into(),
+                precision: d.precision.to_string(),
+                yaw_ensemble: d.yaw_ensemble,
+                yaw_mode: d.yaw_mode.to_string(),
+            }
+        }
+    }
+
+    pub fn serialize<S: Serializer>(i: &Inference, s: S) -> Result<S::Ok, S::Error> {
+        Section {
+            kernel: i.kernel.to_string(),
+            precision: i.precision.to_string(),
+            yaw_ensemble: i.yaw_ensemble,
+            yaw_mode: i.yaw_mode.to_string(),
+        }
+        .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Inference, D::Error> {
+        let s = Section::deserialize(d)?;
+        Ok(Inference {
+            kernel: Runner::requested(&s.kernel).map_err(D::Error::custom)?,
+            precision: s.precision.parse().map_err(D::Error::custom)?,
+            yaw_ensemble: s.yaw_ensemble,
+            yaw_mode: s.yaw_mode.parse().map_err(D::Error::custom)?,
+        })
     }
 }
 
@@ -105,13 +158,7 @@ impl Params {
             merge(&mut merged, section(path, node)?);
         }
         for (name, value) in overrides {
-            let mut over = value.clone();
-            for key in name.rsplit('.') {
-                let mut m = yaml_serde::Mapping::new();
-                m.insert(key.into(), over);
-                over = yaml_serde::Value::Mapping(m);
-            }
-            merge(&mut merged, over);
+            merge(&mut merged, nested(name, value.clone()));
         }
         let origin = files
             .last()
@@ -126,6 +173,15 @@ impl Params {
             path: origin,
             message,
         })?;
+        Ok(params)
+    }
+
+    /// These parameters with `name` (dotted) set to `value`, if they would run; else why not.
+    pub fn with(&self, name: &str, value: yaml_serde::Value) -> Result<Params, String> {
+        let mut tree = yaml_serde::to_value(self).map_err(|e| e.to_string())?;
+        merge(&mut tree, nested(name, value));
+        let params: Params = yaml_serde::from_value(tree).map_err(|e| e.to_string())?;
+        params.validate()?;
         Ok(params)
     }
 
@@ -174,6 +230,25 @@ impl Params {
         if self.node.imu_queue_depth == 0 || self.node.odom_queue_depth == 0 {
             return Err("node.imu_queue_depth and node.odom_queue_depth must be >= 1".into());
         }
+        if !(self.node.no_imu_warning_period.is_finite() && self.node.no_imu_warning_period > 0.0) {
+            return Err("node.no_imu_warning_period must be > 0".into());
+        }
+        let a = &p.ahrs;
+        if ![a.gain, a.settle_gain, a.settle_time, a.rejection_deg]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+            || a.gain == 0.0
+            || a.rejection_deg > 180.0
+        {
+            return Err(
+                "pipeline.ahrs: gain must be > 0; settle_gain, settle_time >= 0; rejection_deg \
+                 within 0-180"
+                    .into(),
+            );
+        }
+        if self.inference.yaw_ensemble == 0 {
+            return Err("inference.yaw_ensemble must be >= 1".into());
+        }
         if !(self.output.velocity_std >= 0.0 && self.output.position_variance_per_metre >= 0.0) {
             return Err(
                 "output.velocity_std and output.position_variance_per_metre must be >= 0 \
@@ -212,6 +287,15 @@ fn section(path: &Path, node: &str) -> Result<yaml_serde::Value, ParamsError> {
         });
     }
     Ok(merged)
+}
+
+/// `value` under the sections a dotted `name` names: `a.b` -> `{a: {b: value}}`.
+fn nested(name: &str, value: yaml_serde::Value) -> yaml_serde::Value {
+    name.rsplit('.').fold(value, |over, key| {
+        let mut m = yaml_serde::Mapping::new();
+        m.insert(key.into(), over);
+        yaml_serde::Value::Mapping(m)
+    })
 }
 
 /// Deep merge of YAML maps: `over` wins key by key.

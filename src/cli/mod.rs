@@ -72,42 +72,42 @@ pub enum Command {
 
 /// How the networks run.
 #[derive(Debug, Args)]
+/// Overrides of the parameters `inference.*` (the parameter file's defaults otherwise).
 pub struct Engine {
     /// The matrix kernel: auto (the fastest this CPU has), avx512, avx2 or portable (the gemm
     /// crate); or burn, burn's own modules (the reference). Also INERTIAL_ODOMETRY_KERNEL.
     #[arg(long)]
     pub kernel: Option<String>,
     /// What the networks multiply in: auto (bf16 products, f32 sums, where the CPU has
-    /// AVX512_BF16 and the avx512 kernel runs; else f32) or f32.
-    #[arg(long, default_value = "auto")]
-    pub precision: Precision,
+    /// AVX512_BF16 and the avx512 kernel runs; else f32) or f32. [default: auto]
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Average the networks' velocities over the input turned about the vertical by 360/N
     /// degree steps, turned back (1: none). Cancels the networks' fixed-direction bias.
-    #[arg(long, default_value_t = 4)]
-    pub yaw_ensemble: usize,
+    /// [default: 4]
+    #[arg(long)]
+    pub yaw_ensemble: Option<usize>,
     /// Where the N turns go: cycle (one pass a window, consecutive windows turned in turn,
     /// each estimate the mean of the last N windows, stamped at their span's centre) or each
-    /// (every window run N times).
-    #[arg(long, default_value = "cycle")]
-    pub yaw_mode: YawMode,
+    /// (every window run N times). [default: cycle]
+    #[arg(long)]
+    pub yaw_mode: Option<YawMode>,
 }
 
 impl Engine {
-    fn inference(&self) -> Result<Inference, CliError> {
-        if self.yaw_ensemble == 0 {
-            return Err(CliError::Usage("--yaw-ensemble must be at least 1".into()));
+    fn apply(&self, inference: &mut Inference) -> Result<(), CliError> {
+        if let Some(name) = &self.kernel {
+            inference.kernel = Runner::requested(name).map_err(CliError::Usage)?;
         }
-        let kernel = match &self.kernel {
-            Some(name) => Runner::choose(name.trim()),
-            None => Runner::from_env(),
+        if let Some(n) = self.yaw_ensemble {
+            if n == 0 {
+                return Err(CliError::Usage("--yaw-ensemble must be at least 1".into()));
+            }
+            inference.yaw_ensemble = n;
         }
-        .map_err(CliError::Usage)?;
-        Ok(Inference {
-            kernel,
-            precision: self.precision,
-            yaw_ensemble: self.yaw_ensemble,
-            yaw_mode: self.yaw_mode,
-        })
+        inference.precision = self.precision.unwrap_or(inference.precision);
+        inference.yaw_mode = self.yaw_mode.unwrap_or(inference.yaw_mode);
+        Ok(())
     }
 }
 

@@ -51,7 +51,7 @@ pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     init_logging(ros.log_level.as_deref())?;
     let env = Environment::from_env().map_err(NodeError::from)?;
     let mut params = resolve_params(args.params.as_ref(), ros)?;
-    params.inference = args.engine.inference()?;
+    args.engine.apply(&mut params.inference)?;
     if let Some(m) = &args.method {
         params.method = m.parse()?;
     }

@@ -116,7 +116,7 @@ fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
         return Err(CliError::Usage("--batch must be at least 1".into()));
     }
     params.pipeline.batch = common.batch;
-    params.inference = common.engine.inference()?;
+    common.engine.apply(&mut params.inference)?;
     Ok(params)
 }
 

@@ -41,11 +41,6 @@ pub fn dds_type<M: RosMessage>() -> ros2_client::MessageTypeName {
     ros2_client::MessageTypeName::new(package, name)
 }
 
-/// Wall-clock time without IMU before warning (and between repeated warnings). A constant, not a
-/// parameter: the node stays at 24 parameter values, as many as a `get_parameters` reply carries
-/// through RustDDS 0.15.1 (a longer reply is fragmented, and its fragments arrive malformed).
-const NO_IMU_WARNING_PERIOD: Duration = Duration::from_secs(5);
-
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
     #[error(transparent)]
@@ -204,7 +199,8 @@ pub fn run(
         outputs.velocity_std()
     );
     let mut driver = Driver::new(pipeline, outputs, publishers);
-    serve(&mut driver, &imu, &node, &names.imu, stop);
+    let warning_period = Duration::from_secs_f64(params.node.no_imu_warning_period);
+    serve(&mut driver, &imu, &node, &names.imu, warning_period, stop);
     let stats = driver.finish();
     info!("stopping: {}", stats.summary());
     // Dropping the node stops its spinner.
@@ -214,7 +210,8 @@ pub fn run(
     Ok(stats)
 }
 
-/// The node on the network in `env`, its parameters declared read-only.
+/// The node on the network in `env`, its parameters declared and read-only: a set is refused,
+/// with the reason a restart with that value would fail, or else how to restart with it.
 fn join(params: &Params, names: &Names, env: &Environment) -> Result<Node, NodeError> {
     if env.range == DiscoveryRange::Off {
         warn!(
@@ -230,15 +227,14 @@ fn join(params: &Params, names: &Names, env: &Environment) -> Result<Node, NodeE
     // Declaring goes through the validator too: only changes after start-up are refused.
     let started_up = Arc::new(AtomicBool::new(false));
     let declared = started_up.clone();
+    let running = params.clone();
     let mut options = NodeOptions::new()
         .enable_rosout(true)
-        .parameter_validator(Box::new(move |name, _| {
+        .parameter_validator(Box::new(move |name, value| {
             if !declared.load(Ordering::Relaxed) {
                 return Ok(());
             }
-            Err(format!(
-                "{name} is read-only while the node runs: restart it with -p {name}:=VALUE"
-            ))
+            Err(parameters::refusal(&running, name, value))
         }));
     for (name, value) in parameters::declared(params) {
         options = options.declare_parameter(&name, value);
@@ -301,6 +297,7 @@ fn serve(
     imu: &Subscription<msgs::Imu>,
     node: &Node,
     imu_topic: &str,
+    warning_period: Duration,
     stop: Receiver<()>,
 ) {
     let mut last_imu = Instant::now();
@@ -333,9 +330,7 @@ fn serve(
                 Event::Idle => {
                     driver.flush_path();
                     let since = last_imu.elapsed();
-                    if since >= NO_IMU_WARNING_PERIOD
-                        && last_warning.elapsed() >= NO_IMU_WARNING_PERIOD
-                    {
+                    if since >= warning_period && last_warning.elapsed() >= warning_period {
                         last_warning = Instant::now();
                         warn!(
                             "no IMU message on {imu_topic} for {:.0} s ({} publisher(s) matched)",

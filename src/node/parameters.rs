@@ -1,25 +1,57 @@
 //! The node's [`Params`] as ROS 2 parameters: flattened to dotted names (`pipeline.stride`), as
 //! `ros2 param` and launch files spell them, and declared on the node so rclpy's
 //! `list_parameters` / `get_parameters` see what the node runs with.
+//!
+//! All of them: a reply of several KB travels as DDS fragments, which the RustDDS fix in
+//! `vendor/` makes readable to Fast DDS (docs/node.md).
 
 use ros2_client::ParameterValue;
 use yaml_serde::Value;
 
 use crate::params::Params;
 
-/// Every parameter with its value, sorted by name; of the `weights.*` paths only the running
-/// method's. The others say nothing about this node, and a `get_parameters` reply for all the
-/// parameters must stay under the ~1400 bytes RustDDS 0.15.1 sends whole (docs/node.md), which
-/// a path per network would pass.
+/// Every parameter with its value, sorted by name.
 pub fn declared(params: &Params) -> Vec<(String, ParameterValue)> {
     let mut out = Vec::new();
     // Params holds only numbers, strings, booleans, paths and lists of them.
     let tree = yaml_serde::to_value(params).expect("parameters serialise to YAML");
     flatten("", &tree, &mut out);
-    let running = format!("weights.{}", params.method.name().replace('-', "_"));
-    out.retain(|(name, _)| !name.starts_with("weights.") || *name == running);
     out.sort_by(|a, b| a.0.cmp(&b.0));
     out
+}
+
+/// Why setting `name` to `value` on a running node is refused: the reason the node would not
+/// start with it, or else how to restart it with it.
+pub fn refusal(running: &Params, name: &str, value: &ParameterValue) -> String {
+    let yaml = yaml(value);
+    match running.with(name, yaml.clone()) {
+        Err(reason) => format!("{name}: {reason}"),
+        Ok(_) => format!(
+            "{name} is read-only while the node runs: restart it with -p {name}:={}",
+            yaml_serde::to_string(&yaml).unwrap_or_default().trim()
+        ),
+    }
+}
+
+/// The inverse of [`value`]: a parameter as the YAML of a parameter file.
+fn yaml(v: &ParameterValue) -> Value {
+    let list = |items: Vec<Value>| Value::Sequence(items);
+    match v {
+        ParameterValue::NotSet => Value::Null,
+        ParameterValue::Boolean(b) => Value::Bool(*b),
+        ParameterValue::Integer(i) => Value::from(*i),
+        ParameterValue::Double(d) => Value::from(*d),
+        ParameterValue::String(s) => Value::String(s.clone()),
+        ParameterValue::ByteArray(b) => list(b.iter().map(|x| Value::from(*x)).collect()),
+        ParameterValue::BooleanArray(b) => list(b.iter().map(|x| Value::Bool(*x)).collect()),
+        ParameterValue::IntegerArray(i) => list(i.iter().map(|x| Value::from(*x)).collect()),
+        ParameterValue::DoubleArray(d) => list(d.iter().map(|x| Value::from(*x)).collect()),
+        ParameterValue::StringArray(s) => list(
+            s.iter()
+                .map(|x| yaml_serde::from_str(x).unwrap_or_else(|_| Value::String(x.clone())))
+                .collect(),
+        ),
+    }
 }
 
 fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, ParameterValue)>) {
@@ -86,42 +118,75 @@ mod tests {
         assert_eq!(get("method"), ParameterValue::String("ronin-resnet".into()));
         assert_eq!(get("pipeline.stride"), ParameterValue::Integer(10));
         assert_eq!(get("pipeline.rate_hz"), ParameterValue::Double(200.0));
+        assert_eq!(get("pipeline.ahrs.gain"), ParameterValue::Double(0.5));
         assert_eq!(get("output.publish_tf"), ParameterValue::Boolean(false));
         assert_eq!(
             get("output.orientation_variance"),
             ParameterValue::DoubleArray(vec![0.01, 0.01, 0.1])
         );
+        assert_eq!(get("inference.yaw_ensemble"), ParameterValue::Integer(4));
         assert_eq!(
-            get("weights.ronin_resnet"),
-            ParameterValue::String("models/ronin-resnet.bpk".into())
+            get("inference.yaw_mode"),
+            ParameterValue::String("cycle".into())
         );
-        // Only the running network's weights: the reply to a get_parameters for all of them
-        // stays small enough for RustDDS to send whole.
-        assert!(
-            declared
-                .iter()
-                .all(|(n, _)| !n.starts_with("weights.") || n == "weights.ronin_resnet")
+        assert_eq!(
+            get("node.no_imu_warning_period"),
+            ParameterValue::Double(5.0)
         );
-        let paper = Params {
-            method: crate::velocity::Method::Res2netCbam,
-            ..Params::default()
-        };
-        let names: Vec<String> = super::declared(&paper)
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        assert!(
-            names.contains(&"weights.res2net_cbam".to_string()),
-            "{names:?}"
-        );
-        assert!(
-            !names.contains(&"weights.ronin_resnet".to_string()),
-            "{names:?}"
-        );
+        // Every network's weights, not only the running one's.
+        for network in [
+            "ronin_resnet",
+            "res2net_cbam",
+            "ronin_lstm",
+            "ronin_tcn",
+            "ionet",
+        ] {
+            assert!(matches!(
+                get(&format!("weights.{network}")),
+                ParameterValue::String(_)
+            ));
+        }
+        assert!(declared.len() > 24, "{}", declared.len());
         assert!(
             declared
                 .iter()
                 .all(|(_, v)| !matches!(v, ParameterValue::NotSet))
         );
+    }
+
+    #[test]
+    fn a_set_is_refused_with_the_reason_a_restart_would_give() {
+        let running = Params::default();
+        let good = refusal(&running, "pipeline.stride", &ParameterValue::Integer(5));
+        assert!(good.contains("read-only"), "{good}");
+        assert!(good.contains("-p pipeline.stride:=5"), "{good}");
+        let bad = refusal(&running, "pipeline.stride", &ParameterValue::Integer(0));
+        assert!(bad.contains("pipeline.stride >= 1"), "{bad}");
+        let typed = refusal(
+            &running,
+            "pipeline.stride",
+            &ParameterValue::String("fast".into()),
+        );
+        assert!(
+            typed.starts_with("pipeline.stride: ") && !typed.contains("read-only"),
+            "{typed}"
+        );
+        let kernel = refusal(
+            &running,
+            "inference.kernel",
+            &ParameterValue::String("gpu".into()),
+        );
+        assert!(kernel.contains("unknown kernel"), "{kernel}");
+        let gain = refusal(
+            &running,
+            "pipeline.ahrs.gain",
+            &ParameterValue::Double(-1.0),
+        );
+        assert!(gain.contains("gain must be > 0"), "{gain}");
+        // Every declared value, set as it is, would run.
+        for (name, value) in declared(&running) {
+            let reason = refusal(&running, &name, &value);
+            assert!(reason.contains("read-only"), "{name}: {reason}");
+        }
     }
 }

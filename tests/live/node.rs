@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 use inertial_odometry::bag::Bag;
 use inertial_odometry::msgs::{self, RosMessage};
+use inertial_odometry::node::parameters;
+use inertial_odometry::params::Params;
 
 /// `inertial_odometry run ARGS` on loopback in `domain`, logging to `log`; `env` may override.
 fn node_command(domain: u32, log: &Path, args: &[&str], env: &[(&str, &str)]) -> Command {
@@ -170,15 +172,38 @@ fn rclpy_peer_receives_what_replay_writes() {
     ] {
         assert_eq!(graph["topics"][topic][0], ty, "{topic}");
     }
-    let params = &seen["parameters"];
+    // Every parameter, each request answered whole: the replies run to several KB, past the
+    // one datagram RustDDS 0.15.1 could send to Fast DDS unpatched (docs/node.md).
+    // Ours, and ros2-client's own use_sim_time (which it sets itself).
+    let params = seen["parameters"].as_object().unwrap();
+    let declared = parameters::declared(&Params::default()).len() + 1;
+    assert_eq!(params.len(), declared, "{params:?}");
+    assert!(params.len() > 24, "{}", params.len());
     assert_eq!(params["method"], "ronin-resnet");
     assert_eq!(params["pipeline.stride"], 10);
     assert_eq!(params["output.odom_frame"], "odom");
     assert_eq!(params["pipeline.orientation_source"], "auto");
-    let rejected = seen["set_rejected"].as_str().unwrap_or_default();
+    assert_eq!(params["pipeline.ahrs.gain"], 0.5);
+    assert_eq!(params["inference.yaw_ensemble"], 4);
+    assert_eq!(params["node.no_imu_warning_period"], 5.0);
+    assert_eq!(params["weights.res2net_cbam"], "models/res2net-cbam.bpk");
+    let descriptors = seen["descriptors"].as_object().unwrap();
+    assert_eq!(descriptors.len(), declared);
+    assert_eq!(descriptors["pipeline.stride"]["type"], 2, "integer");
+    let sets = seen["set_results"].as_object().unwrap();
+    assert_eq!(sets.len(), declared);
+    for (name, result) in sets.iter().filter(|(name, _)| *name != "use_sim_time") {
+        assert_eq!(result["successful"], false, "{name}");
+        let reason = result["reason"].as_str().unwrap();
+        assert!(
+            reason.contains("read-only") && reason.contains(name),
+            "{name}: {reason}"
+        );
+    }
+    let bad = seen["bad_set_reason"].as_str().unwrap_or_default();
     assert!(
-        rejected.contains("read-only"),
-        "set_parameters: {rejected:?}"
+        bad.contains("pipeline.stride >= 1"),
+        "set_parameters: {bad:?}"
     );
 }
 

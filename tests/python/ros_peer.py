@@ -12,7 +12,7 @@ import time
 import rclpy
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter, ParameterValue
-from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import Imu
@@ -145,14 +145,38 @@ def main():
         GetParameters.Request(names=param_names),
     )
     values = {n: parameter_value(v) for n, v in zip(param_names, got.values)} if got else {}
-    set_request = SetParameters.Request(
-        parameters=[Parameter(name="pipeline.stride", value=ParameterValue(type=2, integer_value=5))]
+    described = call(
+        node,
+        node.create_client(DescribeParameters, fqn + "/describe_parameters"),
+        DescribeParameters.Request(names=param_names),
     )
-    set_result = call(node, node.create_client(SetParameters, fqn + "/set_parameters"), set_request)
-    rejected = None
-    if set_result is not None:
-        r = set_result.results[0]
-        rejected = None if r.successful else r.reason
+    descriptors = (
+        {d.name: {"type": d.type, "read_only": d.read_only} for d in described.descriptors}
+        if described
+        else {}
+    )
+    # Every parameter set to the value it has, in one request; then one bad value.
+    setter = node.create_client(SetParameters, fqn + "/set_parameters")
+    same = call(
+        node,
+        setter,
+        SetParameters.Request(
+            parameters=[Parameter(name=n, value=v) for n, v in zip(param_names, got.values)] if got else []
+        ),
+    )
+    set_results = (
+        {n: {"successful": r.successful, "reason": r.reason} for n, r in zip(param_names, same.results)}
+        if same
+        else {}
+    )
+    bad = call(
+        node,
+        setter,
+        SetParameters.Request(
+            parameters=[Parameter(name="pipeline.stride", value=ParameterValue(type=2, integer_value=0))]
+        ),
+    )
+    bad_reason = None if bad is None or bad.results[0].successful else bad.results[0].reason
 
     with open(args.out, "w") as f:
         json.dump(
@@ -164,7 +188,9 @@ def main():
                 "paths": paths,
                 "graph": graph,
                 "parameters": values,
-                "set_rejected": rejected,
+                "descriptors": descriptors,
+                "set_results": set_results,
+                "bad_set_reason": bad_reason,
             },
             f,
         )

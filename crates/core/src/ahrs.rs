@@ -4,12 +4,13 @@
 //! drift, as the shared bags' own orientation (x-io Fusion, gain 0.5) does.
 
 use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 
 use crate::imu::GRAVITY;
 
-/// The filter's tuning. Not node parameters: RustDDS 0.15.1 garbles the node's parameter
-/// messages once they outgrow one datagram (see docs/pipeline.md), and these settings hold for phones.
-#[derive(Debug, Clone, PartialEq)]
+/// The filter's tuning (parameters `pipeline.ahrs.*`); the defaults hold for phones.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct AhrsConfig {
     /// Proportional gain pulling the tilt towards gravity, 1/s.
     pub gain: f64,

@@ -51,10 +51,10 @@ pub struct Orienter {
 impl Orienter {
     /// `max_gap`: a longer hole in the stamps is a hole for the AHRS too (it settles its tilt
     /// again across it).
-    pub fn new(source: OrientationSource, max_gap: f64) -> Self {
+    pub fn new(source: OrientationSource, max_gap: f64, ahrs: &AhrsConfig) -> Self {
         Orienter {
             source,
-            ahrs: Ahrs::new(&AhrsConfig::default(), max_gap),
+            ahrs: Ahrs::new(ahrs, max_gap),
             ahrs_only: source == OrientationSource::Ahrs,
             settled_ns: None,
             turn: None,
@@ -116,6 +116,7 @@ fn yaw_between(from: &UnitQuaternion<f64>, to: &UnitQuaternion<f64>) -> UnitQuat
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ahrs::AhrsConfig;
     use crate::align::yaw;
     use crate::imu::GRAVITY;
 
@@ -132,7 +133,7 @@ mod tests {
 
     #[test]
     fn auto_takes_the_ahrs_while_the_message_settles_then_the_message_in_the_ahrs_yaw() {
-        let mut o = Orienter::new(OrientationSource::Auto, 0.25);
+        let mut o = Orienter::new(OrientationSource::Auto, 0.25, &AhrsConfig::default());
         let ms = 1_000_000;
         // The message's filter starts from identity, then jumps to the true tilt with a yaw of 1
         // rad at 1 s, and turns on about the vertical at 0.1 rad/s from 4 s.
@@ -168,11 +169,11 @@ mod tests {
     #[test]
     fn message_passes_the_orientation_through_and_ahrs_ignores_it() {
         let q = UnitQuaternion::from_euler_angles(0.3, 0.0, 2.0);
-        let mut message = Orienter::new(OrientationSource::Message, 0.25);
+        let mut message = Orienter::new(OrientationSource::Message, 0.25, &AhrsConfig::default());
         let got = message.orient(&sample(0, Some(q))).unwrap();
         assert_eq!((got.orientation, got.by_ahrs), (q, false));
         assert_eq!(message.orient(&sample(5, None)), None);
-        let mut ahrs = Orienter::new(OrientationSource::Ahrs, 0.25);
+        let mut ahrs = Orienter::new(OrientationSource::Ahrs, 0.25, &AhrsConfig::default());
         for i in 0..1000 {
             let got = ahrs.orient(&sample(i * 5_000_000, Some(q))).unwrap();
             assert!(got.by_ahrs);
@@ -182,7 +183,7 @@ mod tests {
 
     #[test]
     fn auto_turns_to_the_ahrs_for_good_at_the_first_message_without_orientation() {
-        let mut o = Orienter::new(OrientationSource::Auto, 0.25);
+        let mut o = Orienter::new(OrientationSource::Auto, 0.25, &AhrsConfig::default());
         let q = UnitQuaternion::from_euler_angles(0.3, 0.0, 0.0);
         let late = 4_000_000_000;
         assert!(o.orient(&sample(0, Some(q))).unwrap().by_ahrs);

@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::ahrs::AhrsConfig;
 use crate::align::AlignedSample;
 use crate::imu::{GRAVITY, ImuSample};
 use crate::integrate::Integrator;
@@ -30,6 +31,8 @@ pub struct PipelineConfig {
     pub batch: usize,
     /// Where each sample's orientation comes from.
     pub orientation_source: OrientationSource,
+    /// The built-in AHRS's tuning, for `ahrs` and `auto`.
+    pub ahrs: AhrsConfig,
 }
 
 impl Default for PipelineConfig {
@@ -41,6 +44,7 @@ impl Default for PipelineConfig {
             max_gap: 0.25,
             batch: 1,
             orientation_source: OrientationSource::Auto,
+            ahrs: AhrsConfig::default(),
         }
     }
 }
@@ -216,7 +220,7 @@ impl Pipeline {
             windower: Windower::new(config.window, config.stride),
             integrator: Integrator::default(),
             counters: Counters::default(),
-            orienter: Orienter::new(config.orientation_source, config.max_gap),
+            orienter: Orienter::new(config.orientation_source, config.max_gap, &config.ahrs),
             last_accel: None,
             grid: Vec::new(),
             window: config.window,

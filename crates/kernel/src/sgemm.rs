@@ -162,6 +162,15 @@ impl std::str::FromStr for Precision {
     }
 }
 
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Precision::Auto => "auto",
+            Precision::F32 => "f32",
+        })
+    }
+}
+
 impl Precision {
     /// Whether products by `kernel` run in bf16 here.
     fn bf16(self, kernel: Kernel) -> bool {

@@ -70,7 +70,7 @@ impl Sequence {
     pub fn load(path: &Path, topics: &Topics, config: &PipelineConfig) -> Result<Self, BagError> {
         let bag = Bag::open(path)?;
         let mut resampler = Resampler::new(config.rate_hz, config.max_gap);
-        let mut orienter = Orienter::new(config.orientation_source, config.max_gap);
+        let mut orienter = Orienter::new(config.orientation_source, config.max_gap, &config.ahrs);
         let mut samples = Vec::new();
         let mut poses: Vec<GtPose> = Vec::new();
         let mut stream = Samples::new(&bag, topics)?;

@@ -587,6 +587,15 @@ impl Runner {
         Kernel::choose(name).map(Runner::Engine)
     }
 
+    /// The runner a user names: as [`Runner::choose`], except that `auto` defers to
+    /// `INERTIAL_ODOMETRY_KERNEL` where it is set.
+    pub fn requested(name: &str) -> Result<Runner, String> {
+        match name.trim() {
+            "auto" => Runner::from_env(),
+            name => Runner::choose(name),
+        }
+    }
+
     /// The runner `INERTIAL_ODOMETRY_KERNEL` names (unset: auto).
     pub fn from_env() -> Result<Runner, String> {
         let name = std::env::var(KERNEL_VARIABLE).unwrap_or_else(|_| "auto".into());

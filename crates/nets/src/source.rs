@@ -13,8 +13,8 @@ use super::weights::{self, WeightsError, WeightsInfo};
 use inertial_odometry_core::resample::Window;
 use inertial_odometry_core::velocity::VelocitySource;
 
-/// How the networks run: engine options of the command line, not ROS parameters (a
-/// `get_parameters` reply holds no more values through RustDDS 0.15.1; see docs/node.md).
+/// How the networks run: the parameters `inference.*`, which the command line's `--kernel`,
+/// `--precision`, `--yaw-ensemble` and `--yaw-mode` override.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Inference {
     /// The engine's kernel or burn (`--kernel`; the fastest this CPU has by default).
@@ -66,6 +66,15 @@ impl std::str::FromStr for YawMode {
             "each" => Ok(YawMode::Each),
             _ => Err(format!("unknown yaw ensemble mode {s:?} (cycle or each)")),
         }
+    }
+}
+
+impl std::fmt::Display for YawMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            YawMode::Cycle => "cycle",
+            YawMode::Each => "each",
+        })
     }
 }
 
