@@ -46,7 +46,9 @@ inertial_odometry:
     node:
       imu_queue_depth: 200  # best-effort /imu subscription: 1 s at 200 Hz before a stall drops samples
       odom_queue_depth: 100 # reliable /odom publisher
-      no_imu_warning_period: 5.0  # s without IMU before a warning, and between warnings
+      no_imu_warning_period: 5.0  # s without IMU before a warning (and /diagnostics ERROR)
+      diagnostics_period: 1.0     # s between /diagnostics reports
+      min_input_rate: 45.0        # IMU messages/s; fewer, and /diagnostics warns
     inference:
       # auto: INERTIAL_ODOMETRY_KERNEL if set, else the fastest this CPU has (avx512, avx2,
       # portable); burn: burn's own modules (the reference, slower).

@@ -43,8 +43,13 @@ pub struct NodeConfig {
     pub imu_queue_depth: usize,
     /// Depth of the reliable `odom` publisher, messages.
     pub odom_queue_depth: usize,
-    /// Wall-clock seconds without IMU before a warning, and between repeated warnings.
+    /// Wall-clock seconds without IMU before a warning, and between repeated warnings; also
+    /// when `/diagnostics` turns ERROR.
     pub no_imu_warning_period: f64,
+    /// Wall-clock seconds between two `/diagnostics` reports.
+    pub diagnostics_period: f64,
+    /// An input rate under this (messages a second), and `/diagnostics` warns.
+    pub min_input_rate: f64,
 }
 
 impl Default for NodeConfig {
@@ -53,6 +58,8 @@ impl Default for NodeConfig {
             imu_queue_depth: 200,
             odom_queue_depth: 100,
             no_imu_warning_period: 5.0,
+            diagnostics_period: 1.0,
+            min_input_rate: 45.0,
         }
     }
 }
@@ -230,8 +237,16 @@ impl Params {
         if self.node.imu_queue_depth == 0 || self.node.odom_queue_depth == 0 {
             return Err("node.imu_queue_depth and node.odom_queue_depth must be >= 1".into());
         }
-        if !(self.node.no_imu_warning_period.is_finite() && self.node.no_imu_warning_period > 0.0) {
-            return Err("node.no_imu_warning_period must be > 0".into());
+        let n = &self.node;
+        let positive = [n.no_imu_warning_period, n.diagnostics_period]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0);
+        if !(positive && n.min_input_rate.is_finite() && n.min_input_rate >= 0.0) {
+            return Err(
+                "node.no_imu_warning_period and node.diagnostics_period must be > 0, \
+                 node.min_input_rate >= 0"
+                    .into(),
+            );
         }
         let a = &p.ahrs;
         if ![a.gain, a.settle_gain, a.settle_time, a.rejection_deg]

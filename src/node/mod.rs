@@ -6,6 +6,7 @@
 //! the centre of the span its velocity describes, one 1 s window (0.5 s behind the newest IMU)
 //! or, under a network's cycled yaw ensemble, the last four windows (0.575 s behind).
 
+pub mod diagnostics;
 pub mod environment;
 pub mod latency;
 pub mod parameters;
@@ -29,6 +30,7 @@ use crate::output::{NoMeasuredError, Outputs};
 use crate::params::{DEFAULT_NODE_NAME, Params};
 use crate::pipeline::{Counters, Estimate, Outcome, Pipeline};
 use crate::ros_args::RosArgs;
+use diagnostics::{Diagnostics, Thresholds, Totals};
 use environment::{DiscoveryRange, Environment, EnvironmentError};
 use latency::Latency;
 
@@ -80,6 +82,7 @@ pub struct Names {
     pub odom: String,
     pub path: String,
     pub tf: String,
+    pub diagnostics: String,
 }
 
 impl Names {
@@ -103,6 +106,7 @@ impl Names {
             odom: topic("odom"),
             path: topic("path"),
             tf: topic("/tf"),
+            diagnostics: topic("/diagnostics"),
         }
     }
 }
@@ -119,6 +123,7 @@ struct Publishers {
     odom: Publisher<msgs::Odometry>,
     path: Publisher<msgs::Path>,
     tf: Option<Publisher<msgs::TfMessage>>,
+    diagnostics: Publisher<msgs::DiagnosticArray>,
 }
 
 impl Publishers {
@@ -198,8 +203,21 @@ pub fn run(
         params.method,
         outputs.velocity_std()
     );
-    let mut driver = Driver::new(pipeline, outputs, publishers);
     let warning_period = Duration::from_secs_f64(params.node.no_imu_warning_period);
+    let diagnostics = Diagnostics::new(
+        &node.fully_qualified_name(),
+        params.method.name(),
+        Thresholds {
+            min_rate_hz: params.node.min_input_rate,
+            // One output period: a node slower than that falls behind its input.
+            max_latency: Duration::from_secs_f64(
+                params.pipeline.stride as f64 / params.pipeline.rate_hz,
+            ),
+            silence: warning_period,
+        },
+        Duration::from_secs_f64(params.node.diagnostics_period),
+    );
+    let mut driver = Driver::new(pipeline, outputs, publishers, diagnostics);
     serve(&mut driver, &imu, &node, &names.imu, warning_period, stop);
     let stats = driver.finish();
     info!("stopping: {}", stats.summary());
@@ -276,6 +294,11 @@ fn endpoints(
         dds_type::<msgs::Odometry>(),
     )?;
     let (path_topic, path_qos) = publisher(&names.path, reliable(2), dds_type::<msgs::Path>())?;
+    let (diagnostics_topic, diagnostics_qos) = publisher(
+        &names.diagnostics,
+        reliable(10),
+        dds_type::<msgs::DiagnosticArray>(),
+    )?;
     let tf = if params.output.publish_tf {
         let (topic, qos) = publisher(&names.tf, reliable(100), dds_type::<msgs::TfMessage>())?;
         Some(node.create_publisher(&topic, Some(qos))?)
@@ -286,6 +309,7 @@ fn endpoints(
         odom: node.create_publisher(&odom_topic, Some(odom_qos))?,
         path: node.create_publisher(&path_topic, Some(path_qos))?,
         tf,
+        diagnostics: node.create_publisher(&diagnostics_topic, Some(diagnostics_qos))?,
     };
     Ok((imu, publishers))
 }
@@ -320,6 +344,9 @@ fn serve(
                 ),
             )
             .await;
+            if driver.diagnostics.due(Instant::now()) {
+                driver.report_diagnostics();
+            }
             match event {
                 Event::Stop => break,
                 Event::Imu(Err(e)) => driver.unreadable(imu_topic, &e),
@@ -367,6 +394,7 @@ struct Driver {
     pipeline: Pipeline,
     outputs: Outputs,
     publishers: Publishers,
+    diagnostics: Diagnostics,
     stats: NodeStats,
     estimates: Vec<Estimate>,
     /// Counters as of the last drop log line.
@@ -378,11 +406,17 @@ struct Driver {
 }
 
 impl Driver {
-    fn new(pipeline: Pipeline, outputs: Outputs, publishers: Publishers) -> Self {
+    fn new(
+        pipeline: Pipeline,
+        outputs: Outputs,
+        publishers: Publishers,
+        diagnostics: Diagnostics,
+    ) -> Self {
         Driver {
             pipeline,
             outputs,
             publishers,
+            diagnostics,
             stats: NodeStats::default(),
             estimates: Vec::new(),
             logged: Counters::default(),
@@ -395,6 +429,7 @@ impl Driver {
     /// `taken`: when the message left DDS, the start of the latency measured.
     fn imu(&mut self, msg: &msgs::Imu, taken: Instant) {
         self.stats.imu_messages += 1;
+        self.diagnostics.imu(taken, &msg.header.frame_id);
         let outcome = self
             .pipeline
             .push(&ImuSample::from(msg), &mut self.estimates);
@@ -419,7 +454,9 @@ impl Driver {
                 .publish(&mut self.outputs, &e, &mut self.stats);
         }
         if completed {
-            self.stats.latency.record(taken.elapsed());
+            let latency = taken.elapsed();
+            self.stats.latency.record(latency);
+            self.diagnostics.latency(latency);
         }
         if self.pipeline.counters().dropped() > self.logged.dropped()
             && self.last_drop_log.elapsed() >= DROP_LOG_PERIOD
@@ -442,6 +479,24 @@ impl Driver {
             );
             self.unreadable_logged = self.stats.unreadable;
             self.last_unreadable_log = Some(Instant::now());
+        }
+    }
+
+    fn report_diagnostics(&mut self) {
+        let totals = Totals {
+            imu_messages: self.stats.imu_messages,
+            unreadable: self.stats.unreadable,
+            counters: self.pipeline.counters(),
+            odometry_published: self.stats.odometry_published,
+            publish_errors: self.stats.publish_errors,
+        };
+        let wall_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i64);
+        let report = self.diagnostics.report(totals, Instant::now(), wall_ns);
+        if let Err(err) = self.publishers.diagnostics.publish(report) {
+            self.stats.publish_errors += 1;
+            warn!("diagnostics not published: {err:?}");
         }
     }
 

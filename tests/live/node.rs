@@ -302,11 +302,12 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
     assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
 }
 
-/// Payloads that do not decode as sensor_msgs/Imu (a broken driver) are skipped and counted in
-/// a throttled log line; the good samples around them still make odometry.
+/// Payloads that do not decode as sensor_msgs/Imu (a broken driver), NaN samples and stale
+/// repeats are skipped and counted, in a throttled log line and on `/diagnostics`; the good
+/// samples around them still make odometry.
 #[test]
 #[ignore = "full tier: loopback DDS and the Python peers"]
-fn undecodable_imu_messages_are_skipped_and_counted() {
+fn bad_imu_messages_are_skipped_counted_and_diagnosed() {
     let _cores = crate::cores_shared();
     let bag = common::val_bags()[2].clone();
     let (seen, log, _) = exchange(
@@ -318,7 +319,7 @@ fn undecodable_imu_messages_are_skipped_and_counted() {
             bag.to_str().unwrap(),
             "--seconds",
             "5",
-            "--garbage-every",
+            "--bad-every",
             "25",
         ],
     );
@@ -327,9 +328,41 @@ fn undecodable_imu_messages_are_skipped_and_counted() {
     assert!(log.contains("unreadable message(s) skipped"), "{log}");
     let lines = log.matches("unreadable message(s) skipped").count();
     assert!(lines <= 7, "throttled to about one line a second: {lines}");
-    // 5 s at ~94 Hz, one bad payload per 25 good ones.
+    // 5 s at ~94 Hz, one bad payload of each kind per 25 good ones.
     assert!(
-        log.contains("(19 unreadable,") || log.contains("(20 unreadable,"),
+        log.contains("(18 unreadable,") || log.contains("(19 unreadable,"),
         "{log}"
     );
+
+    // About one report a second, its counts rising while the bad samples come.
+    let reports = seen["diagnostics"].as_array().unwrap();
+    assert!(reports.len() >= 6, "{reports:?}");
+    let count = |r: &serde_json::Value, key: &str| -> u64 {
+        r["values"][key].as_str().unwrap().parse().unwrap()
+    };
+    let last = reports.last().unwrap();
+    assert_eq!(last["name"], "inertial_odometry: IMU odometry");
+    assert_eq!(last["values"]["method"], "pdr");
+    for key in ["unreadable", "dropped non-finite", "dropped out of order"] {
+        assert!((18..=19).contains(&count(last, key)), "{key}: {last}");
+        assert!(count(&reports[0], key) < count(last, key), "{key} rises");
+    }
+    assert_eq!(count(last, "holes"), 0);
+    assert!(count(last, "accepted") > 400, "{last}");
+    // WARN (1) while the bad samples come, naming them.
+    let warned = reports.iter().find(|r| r["level"] == 1).expect("a WARN");
+    let message = warned["message"].as_str().unwrap();
+    assert!(message.contains("samples dropped (non-finite"), "{message}");
+    assert!(message.contains("unreadable"), "{message}");
+    let rate = reports
+        .iter()
+        .map(|r| {
+            r["values"]["input rate (Hz)"]
+                .as_str()
+                .unwrap()
+                .parse::<f64>()
+                .unwrap()
+        })
+        .fold(0.0, f64::max);
+    assert!((80.0..130.0).contains(&rate), "peak {rate} Hz");
 }

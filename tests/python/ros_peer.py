@@ -1,7 +1,8 @@
 """An rclpy peer of the inertial_odometry node, as a user's script would be.
 
-Plays a bag's /imu at its recorded timing (raw CDR, as rosbag2 would), records /odom and /path,
-and reads the ROS graph and the node's parameters through rclpy. Writes what it saw as JSON.
+Plays a bag's /imu at its recorded timing (raw CDR, as rosbag2 would), records /odom, /path and
+/diagnostics, and reads the ROS graph and the node's parameters through rclpy. Writes what it saw
+as JSON.
 """
 
 import argparse
@@ -13,7 +14,9 @@ import rclpy
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import Imu
 
@@ -58,7 +61,11 @@ def main():
     ap.add_argument("--seconds", type=float, default=None, help="play only this much")
     ap.add_argument("--timeout", type=float, default=30.0, help="to find the node")
     ap.add_argument(
-        "--garbage-every", type=int, default=0, help="also send a truncated payload every N messages"
+        "--bad-every",
+        type=int,
+        default=0,
+        help="every N messages also send a truncated payload, a copy with a NaN acceleration and "
+        "the message before again (out of order)",
     )
     args = ap.parse_args()
 
@@ -100,7 +107,23 @@ def main():
             }
         )
 
+    diagnostics = []
+
+    def on_diagnostics(m):
+        for s in m.status:
+            level = s.level if isinstance(s.level, int) else int.from_bytes(s.level, "little")
+            diagnostics.append(
+                {
+                    "level": level,
+                    "name": s.name,
+                    "message": s.message,
+                    "hardware_id": s.hardware_id,
+                    "values": {kv.key: kv.value for kv in s.values},
+                }
+            )
+
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, reliable)
     node.create_subscription(Odometry, "/odom", on_odom, reliable)
     node.create_subscription(Path, "/path", on_path, QoSProfile(depth=10))
 
@@ -123,8 +146,12 @@ def main():
             rclpy.spin_once(node, timeout_sec=min(target - now, 0.005))
         late = max(late, time.perf_counter() - target)
         imu_pub.publish(raw)
-        if args.garbage_every and i % args.garbage_every == 0:
+        if args.bad_every and i > 0 and i % args.bad_every == 0:
             imu_pub.publish(raw[:40])
+            nan = deserialize_message(raw, Imu)
+            nan.linear_acceleration.x = float("nan")
+            imu_pub.publish(nan)
+            imu_pub.publish(messages[i - 1][1])
     played = time.perf_counter() - start
 
     # The node flushes its path after 1 s without IMU; wait for the stream to dry up.
@@ -185,6 +212,7 @@ def main():
                 "played_seconds": played,
                 "worst_lateness_seconds": late,
                 "odom": odoms,
+                "diagnostics": diagnostics,
                 "paths": paths,
                 "graph": graph,
                 "parameters": values,

@@ -75,6 +75,18 @@ const DEFINITIONS: &[(&str, &str)] = &[
         "tf2_msgs/TFMessage",
         include_str!("../../../msgs/tf2_msgs/msg/TFMessage.msg"),
     ),
+    (
+        "diagnostic_msgs/KeyValue",
+        include_str!("../../../msgs/diagnostic_msgs/msg/KeyValue.msg"),
+    ),
+    (
+        "diagnostic_msgs/DiagnosticStatus",
+        include_str!("../../../msgs/diagnostic_msgs/msg/DiagnosticStatus.msg"),
+    ),
+    (
+        "diagnostic_msgs/DiagnosticArray",
+        include_str!("../../../msgs/diagnostic_msgs/msg/DiagnosticArray.msg"),
+    ),
 ];
 
 /// CDR encapsulation identifiers (the first two bytes of every payload).
@@ -364,6 +376,35 @@ pub struct TfMessage {
     pub transforms: Vec<TransformStamped>,
 }
 
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    pub key: String,
+    pub value: String,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    /// [`DiagnosticStatus::OK`], `WARN`, `ERROR` or `STALE`.
+    pub level: u8,
+    pub name: String,
+    pub message: String,
+    pub hardware_id: String,
+    pub values: Vec<KeyValue>,
+}
+
+impl DiagnosticStatus {
+    pub const OK: u8 = 0;
+    pub const WARN: u8 = 1;
+    pub const ERROR: u8 = 2;
+    pub const STALE: u8 = 3;
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    pub header: Header,
+    pub status: Vec<DiagnosticStatus>,
+}
+
 impl RosMessage for Imu {
     const TYPE_NAME: &'static str = "sensor_msgs/msg/Imu";
 }
@@ -378,6 +419,9 @@ impl RosMessage for Path {
 }
 impl RosMessage for TfMessage {
     const TYPE_NAME: &'static str = "tf2_msgs/msg/TFMessage";
+}
+impl RosMessage for DiagnosticArray {
+    const TYPE_NAME: &'static str = "diagnostic_msgs/msg/DiagnosticArray";
 }
 
 /// Schema text for any type we know by name (used when copying a channel into an output bag).
