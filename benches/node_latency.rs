@@ -3,7 +3,7 @@
 //! without a network; the networks add their inference.
 //!
 //! In one process on loopback (ROS_DOMAIN_ID 90 by default): a ros2-client publisher plays
-//! a val bag's `/imu` at its recorded rate into `node::run`, as a driver would.
+//! a val bag's `/imu` at its recorded rate into `node::run` (on `/imu/data`), as a driver would.
 //!
 //! `cargo bench --bench node_latency [-- --seconds S] [-- METHOD ...]`; the networks run on the
 //! kernel `INERTIAL_ODOMETRY_KERNEL` names, as the node's `--kernel` (default: auto).
@@ -69,7 +69,7 @@ fn measure(
     let qos = QosProfile::subscription_default().history(History::KeepLast { depth: 200 });
     let topic = player
         .create_topic(
-            &Name::new("/", "imu").unwrap(),
+            &Name::new("/imu", "data").unwrap(),
             inertial_odometry::node::dds_type::<msgs::Imu>(),
             &qos,
         )

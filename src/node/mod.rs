@@ -86,8 +86,9 @@ pub struct Names {
 }
 
 impl Names {
-    /// Topic names are relative (`imu`), so `__ns` moves them; `-r imu:=/phone/imu` remaps.
-    /// All come out absolute (ros2-client would turn a relative name in `/` into `//imu`).
+    /// Topic names are relative (`imu/data`, as REP-145 names an IMU's fused output), so `__ns`
+    /// moves them; `-r imu/data:=/phone/imu` remaps. All come out absolute (ros2-client would
+    /// turn a relative name in `/` into `//odom`).
     pub fn new(ros: &RosArgs) -> Self {
         let node = ros.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME);
         let namespace = ros.namespace.clone().unwrap_or_else(|| "/".into());
@@ -102,7 +103,7 @@ impl Names {
         Names {
             node: node.to_string(),
             namespace: namespace.clone(),
-            imu: topic("imu"),
+            imu: topic("imu/data"),
             odom: topic("odom"),
             path: topic("path"),
             tf: topic("/tf"),
@@ -217,7 +218,8 @@ pub fn run(
         },
         Duration::from_secs_f64(params.node.diagnostics_period),
     );
-    let mut driver = Driver::new(pipeline, outputs, publishers, diagnostics);
+    let base_frame = params.output.base_frame.clone();
+    let mut driver = Driver::new(pipeline, outputs, publishers, diagnostics, base_frame);
     serve(&mut driver, &imu, &node, &names.imu, warning_period, stop);
     let stats = driver.finish();
     info!("stopping: {}", stats.summary());
@@ -400,6 +402,9 @@ struct Driver {
     /// Counters as of the last drop log line.
     logged: Counters,
     last_drop_log: Instant,
+    /// Whether the first message's `frame_id` was compared with `output.base_frame`.
+    frame_checked: bool,
+    base_frame: String,
     /// Unreadable messages as of the last line about them.
     unreadable_logged: u64,
     last_unreadable_log: Option<Instant>,
@@ -411,6 +416,7 @@ impl Driver {
         outputs: Outputs,
         publishers: Publishers,
         diagnostics: Diagnostics,
+        base_frame: String,
     ) -> Self {
         Driver {
             pipeline,
@@ -421,6 +427,8 @@ impl Driver {
             estimates: Vec::new(),
             logged: Counters::default(),
             last_drop_log: Instant::now(),
+            frame_checked: false,
+            base_frame,
             unreadable_logged: 0,
             last_unreadable_log: None,
         }
@@ -430,6 +438,16 @@ impl Driver {
     fn imu(&mut self, msg: &msgs::Imu, taken: Instant) {
         self.stats.imu_messages += 1;
         self.diagnostics.imu(taken, &msg.header.frame_id);
+        if !self.frame_checked {
+            self.frame_checked = true;
+            if msg.header.frame_id != self.base_frame {
+                info!(
+                    "the IMU's frame_id is {:?}: its axes are published as {:?} (output.base_frame; \
+                     docs/node.md, Frames)",
+                    msg.header.frame_id, self.base_frame
+                );
+            }
+        }
         let outcome = self
             .pipeline
             .push(&ImuSample::from(msg), &mut self.estimates);
@@ -547,10 +565,10 @@ mod tests {
                 n.odom.as_str(),
                 n.tf.as_str()
             ),
-            ("inertial_odometry", "/imu", "/odom", "/tf")
+            ("inertial_odometry", "/imu/data", "/odom", "/tf")
         );
         let (_, ros) = RosArgs::split(&args(
-            "--ros-args -r __ns:=/walker -r __node:=io -r imu:=/phone/imu -r io:path:=trail",
+            "--ros-args -r __ns:=/walker -r __node:=io -r imu/data:=/phone/imu -r io:path:=trail",
         ))
         .unwrap();
         let n = Names::new(&ros);

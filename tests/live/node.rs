@@ -1,5 +1,5 @@
 //! The live node against real ROS 2 peers on loopback: rclpy (Fast DDS) plays a shared bag's
-//! `/imu` at its recorded timing and records what the node publishes, which must be what
+//! `/imu` on `/imu/data` at its recorded timing and records what the node publishes, which must be what
 //! `replay` writes for the same bag. Each test has its own ROS_DOMAIN_ID.
 
 use crate::common;
@@ -166,7 +166,7 @@ fn rclpy_peer_receives_what_replay_writes() {
         .collect();
     assert!(nodes.contains(&"/inertial_odometry"), "{nodes:?}");
     for (topic, ty) in [
-        ("/imu", "sensor_msgs/msg/Imu"),
+        ("/imu/data", "sensor_msgs/msg/Imu"),
         ("/odom", "nav_msgs/msg/Odometry"),
         ("/path", "nav_msgs/msg/Path"),
     ] {
@@ -298,7 +298,7 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
     let (code, log) = run_node_briefly(64, &["--method", "zero"], &[], 12.0);
     assert_eq!(code, Some(0), "{log}");
     // One every 5 s once the node is up (start-up takes a fraction of a second).
-    let warnings = log.matches("no IMU message on /imu").count();
+    let warnings = log.matches("no IMU message on /imu/data").count();
     assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
 }
 

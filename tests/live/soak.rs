@@ -99,7 +99,7 @@ fn soak(domain: u16, rate: f64, log_path: &Path) -> Soak {
     let qos = QosProfile::subscription_default().history(History::KeepLast { depth: 1000 });
     let topic = player
         .create_topic(
-            &Name::new("/", "imu").unwrap(),
+            &Name::new("/imu", "data").unwrap(),
             inertial_odometry::node::dds_type::<msgs::Imu>(),
             &qos,
         )

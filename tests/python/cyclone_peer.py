@@ -1,5 +1,5 @@
 """A plain Eclipse Cyclone DDS peer (no ROS libraries): the ROS 2 types written out as IDL
-structs with their DDS names, as any DDS application would. Publishes a bag's /imu as `rt/imu`
+structs with their DDS names, as any DDS application would. Publishes a bag's /imu as `rt/imu/data`
 and reads `rt/odom`; writes what it received as JSON.
 
 Stays on loopback through CYCLONEDDS_URI (interface lo, no multicast, peer 127.0.0.1).
@@ -136,7 +136,7 @@ def main():
     msgs = [m for m in msgs if m[0] - msgs[0][0] <= args.seconds * 1e9]
 
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    writer = DataWriter(dp, Topic(dp, "rt/imu", Imu), qos=Qos(Policy.Reliability.BestEffort))
+    writer = DataWriter(dp, Topic(dp, "rt/imu/data", Imu), qos=Qos(Policy.Reliability.BestEffort))
     reader = DataReader(
         dp,
         Topic(dp, "rt/odom", Odometry),

@@ -1,6 +1,6 @@
 """An rclpy peer of the inertial_odometry node, as a user's script would be.
 
-Plays a bag's /imu at its recorded timing (raw CDR, as rosbag2 would), records /odom, /path and
+Plays a bag's /imu on /imu/data (the node's default input) at its recorded timing (raw CDR, as rosbag2 would), records /odom, /path and
 /diagnostics, and reads the ROS graph and the node's parameters through rclpy. Writes what it saw
 as JSON.
 """
@@ -77,7 +77,7 @@ def main():
 
     rclpy.init()
     node = rclpy.create_node("imu_player")
-    imu_pub = node.create_publisher(Imu, "/imu", qos_profile_sensor_data)
+    imu_pub = node.create_publisher(Imu, "/imu/data", qos_profile_sensor_data)
     odoms, paths = [], []
     last_rx = [time.monotonic()]
 
