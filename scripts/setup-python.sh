@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Creates .venv with the Python peers the tests use (evo, rosbags, mcap-ros2-support, rclpy on
-# Fast DDS, Cyclone DDS, h5py).
+# Fast DDS, Cyclone DDS, h5py), and colcon with cargo-ament-build for scripts/colcon-check.sh.
 # Idempotent: re-running only installs what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,4 +13,8 @@ if [ ! -f "$stamp" ] || ! cmp -s tests/python/requirements.txt "$stamp"; then
   .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
   cp tests/python/requirements.txt "$stamp"
 fi
-.venv/bin/python -c "import evo, rosbags, mcap_ros2, rclpy, cyclonedds, h5py" && echo "python peers ready in .venv"
+if [ ! -x .venv/bin/cargo-ament-build ]; then
+  cargo install --quiet --locked cargo-ament-build --version 0.1.11 --root .venv
+fi
+.venv/bin/python -c "import evo, rosbags, mcap_ros2, rclpy, cyclonedds, h5py, colcon_ros_cargo" &&
+  echo "python peers ready in .venv"

@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # The full test tier (what CI runs): installs the Python peers the tests compare against, then
 # runs every test of the workspace, the ignored full-tier ones too (../shared/data, the Python
-# peers, loopback DDS, soak and fuzz). `cargo test --release` is the fast tier: nothing outside
-# the repository. Both build the release profile, which the README's first command built already.
+# peers, loopback DDS, soak and fuzz), then the colcon build of the package. `cargo test
+# --release` is the fast tier: nothing outside the repository. Both build the release profile,
+# which the README's first command built already.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$(date +%s)
 bash scripts/setup-python.sh
 cargo test --release --locked --workspace "$@" -- --include-ignored
+# The package as colcon builds and installs it (reuses the release build above).
+bash scripts/colcon-check.sh
 # The bf16 comparison returns early where it has nothing to compare; say so rather than pass.
 grep -qw avx512_bf16 /proc/cpuinfo 2>/dev/null ||
   echo "not run: bf16_products_keep_the_shipped_networks_output (this CPU has no AVX512_BF16)"

@@ -80,18 +80,24 @@ impl WeightsPaths {
     }
 
     /// The working directory, `$INERTIAL_ODOMETRY_HOME`, the install prefix's
-    /// `share/inertial_odometry` beside the binary's `bin/`, and the source tree it was built
-    /// from (where the shipped weights live in a checkout).
+    /// `share/inertial_odometry` (the binary in `PREFIX/bin`, as `cargo install` puts it, or in
+    /// `PREFIX/lib/inertial_odometry`, as colcon does), and the source tree it was built from
+    /// (where the shipped weights live in a checkout).
     pub fn roots() -> Vec<PathBuf> {
         let mut roots = vec![PathBuf::new()];
         if let Some(home) = std::env::var_os(HOME_VARIABLE) {
             roots.push(home.into());
         }
-        if let Some(prefix) = std::env::current_exe()
+        if let Some(dir) = std::env::current_exe()
             .ok()
-            .and_then(|exe| exe.parent()?.parent().map(Path::to_path_buf))
+            .and_then(|exe| exe.parent().map(Path::to_path_buf))
         {
-            roots.push(prefix.join("share/inertial_odometry"));
+            roots.extend(
+                dir.ancestors()
+                    .skip(1)
+                    .take(2)
+                    .map(|prefix| prefix.join("share/inertial_odometry")),
+            );
         }
         roots.push(env!("CARGO_MANIFEST_DIR").into());
         roots

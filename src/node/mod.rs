@@ -193,7 +193,7 @@ pub fn run(
     let spinner = node.spinner()?;
     let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
     info!(
-        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {}, twist std {:.3} m/s",
+        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {}{}, twist std {:.3} m/s",
         node.fully_qualified_name(),
         env.domain_id,
         env.range,
@@ -202,6 +202,10 @@ pub fn run(
         names.odom,
         names.path,
         params.method,
+        params
+            .weights
+            .of(&params.method.into())
+            .map_or(String::new(), |w| format!(" ({})", w.display())),
         outputs.velocity_std()
     );
     let warning_period = Duration::from_secs_f64(params.node.no_imu_warning_period);
