@@ -379,6 +379,25 @@ mod tests {
         let over = [("pipeline.strid".to_string(), yaml_serde::Value::from(1))];
         let e = Params::resolve(&[], &over, DEFAULT_NODE_NAME).unwrap_err();
         assert!(e.to_string().contains("unknown field `strid`"), "{e}");
+        let f = write("inertial_odometry:\n  ros__parameters:\n    inference: {kernel: gpu}\n");
+        let e = Params::load(f.path(), DEFAULT_NODE_NAME).unwrap_err();
+        assert!(e.to_string().contains("unknown kernel \"gpu\""), "{e}");
+        let over = [(
+            "inference.yaw_ensemble".to_string(),
+            yaml_serde::Value::from(0),
+        )];
+        let e = Params::resolve(&[], &over, DEFAULT_NODE_NAME).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("inference.yaw_ensemble must be >= 1"),
+            "{e}"
+        );
+        let over = [(
+            "inference.yaw_mode".to_string(),
+            yaml_serde::Value::from("each"),
+        )];
+        let p = Params::resolve(&[], &over, DEFAULT_NODE_NAME).unwrap();
+        assert_eq!(p.inference.yaw_mode, crate::nets::source::YawMode::Each);
         let f = write("other:\n  ros__parameters: {}\n");
         assert!(matches!(
             Params::load(f.path(), DEFAULT_NODE_NAME),
