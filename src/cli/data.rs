@@ -19,14 +19,18 @@ pub enum Dataset {
     /// An Indoor Location Competition 2.0 (or Kaggle Indoor Location & Navigation) trace, or a
     /// folder of them (*.txt): one bag per trace, OUT/<site>_<floor>_<trace id>.
     Ilc,
+    /// A Sensor Logger recording (iOS or Android): the export's folder of CSV files, unzipped.
+    /// One bag, IMU only.
+    SensorLogger,
 }
 
 #[derive(Debug, Args)]
 pub struct ImportArgs {
     pub dataset: Dataset,
-    /// The dataset folder (ilc: a trace file or a folder of traces).
+    /// The dataset folder (ilc: a trace file or a folder of traces; sensor-logger: the unzipped
+    /// export).
     pub dir: PathBuf,
-    /// Output bag (RoNIN) or directory of bags (OxIOD, ILC).
+    /// Output bag (RoNIN, Sensor Logger) or directory of bags (OxIOD, ILC).
     #[arg(long)]
     pub out: PathBuf,
     /// Replace output bags that exist.
@@ -117,6 +121,18 @@ fn import_trace(path: &Path, args: &ImportArgs) -> Result<(), CliError> {
 pub fn run_import(args: &ImportArgs) -> Result<(), CliError> {
     match args.dataset {
         Dataset::Ronin => import_one(&import::ronin::read(&args.dir)?, &args.out, args.overwrite),
+        Dataset::SensorLogger => {
+            let imported = import::sensor_logger::read(&args.dir)?;
+            eprintln!(
+                "{}: {} recording; {} gyroscope samples left out (outside the other sensors' \
+                 span or in their gaps over 0.2 s), {} rows with a repeated stamp dropped",
+                args.dir.display(),
+                imported.platform,
+                imported.left_out,
+                imported.repeated
+            );
+            import_one(&imported.recording, &args.out, args.overwrite)
+        }
         Dataset::Oxiod => {
             for (n, imu, vi) in import::oxiod::sequences(&args.dir)? {
                 let recording = import::oxiod::read(&imu, &vi)?;

@@ -1,10 +1,12 @@
-//! Importers: public pedestrian-IMU datasets turned into bags like the shared ones (`/imu` with
-//! gyro, specific force including gravity and the 6-axis orientation; `/ground_truth/pose`), so
-//! `replay`, `eval` and `train` run on them unchanged.
+//! Importers: public pedestrian-IMU datasets and phone recordings turned into bags like the
+//! shared ones (`/imu` with gyro, specific force including gravity and the 6-axis orientation;
+//! `/ground_truth/pose` where there is one), so `replay`, `eval` and `train` run on them
+//! unchanged.
 
 pub mod ilc;
 pub mod oxiod;
 pub mod ronin;
+pub mod sensor_logger;
 
 use std::path::{Path, PathBuf};
 

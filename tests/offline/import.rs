@@ -352,3 +352,262 @@ fn ilc_traces_import_as_the_shared_bags_were_made() {
         samples(&out.join(format!("site2_F3_{id}"))).0.len()
     );
 }
+
+/// 20 s of a simulated walk (phone held in front), stamped in ns since 1970 as Sensor Logger's
+/// `time` is.
+fn sensor_logger_walk() -> Vec<ImuSample> {
+    use inertial_odometry::sim::{Event, SimConfig, SimError, simulate};
+    let config = SimConfig {
+        duration: 20.0,
+        ..SimConfig::default()
+    };
+    let mut out = Vec::new();
+    simulate::<SimError>(&config, |e| {
+        if let Event::Imu(m) = e {
+            out.push(ImuSample::from(&m));
+        }
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+/// A CSV as Sensor Logger writes it: `header`, then per row `time`, `seconds_elapsed` and the
+/// values under their names in the header's order.
+fn sensor_logger_csv(
+    header: &str,
+    rows: impl Iterator<Item = (i64, Vec<(&'static str, f64)>)>,
+) -> String {
+    let names: Vec<&str> = header.split(',').collect();
+    let mut text = format!("{header}\n");
+    let mut first = None;
+    for (t, values) in rows {
+        let t0 = *first.get_or_insert(t);
+        let cells: Vec<String> = names
+            .iter()
+            .map(|name| match *name {
+                "time" => t.to_string(),
+                "seconds_elapsed" => format!("{}", (t - t0) as f64 * 1e-9),
+                name => values
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, v)| format!("{v}"))
+                    .unwrap_or_else(|| panic!("{name}")),
+            })
+            .collect();
+        writeln!(text, "{}", cells.join(",")).unwrap();
+    }
+    text
+}
+
+fn xyz(v: Vector3<f64>) -> Vec<(&'static str, f64)> {
+    vec![("x", v.x), ("y", v.y), ("z", v.z)]
+}
+
+/// The orientation as the app writes it: device -> north-west-up (our east-north-up turned
+/// back by 90 degrees about the vertical), with its Euler angles beside (which the import
+/// ignores).
+fn sensor_logger_quaternion(q: &UnitQuaternion<f64>) -> Vec<(&'static str, f64)> {
+    let nwu = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -FRAC_PI_2) * q;
+    let (roll, pitch, yaw) = nwu.euler_angles();
+    let c = nwu.coords;
+    vec![
+        ("qx", c.x),
+        ("qy", c.y),
+        ("qz", c.z),
+        ("qw", c.w),
+        ("roll", roll),
+        ("pitch", pitch),
+        ("yaw", yaw),
+    ]
+}
+
+/// An iOS export as the app's documentation and its 2021 sample show it: Accelerometer.csv
+/// (gravity removed) and Gravity.csv in m/s^2, both pointing the other way from Android's, and
+/// Orientation.csv's older column order, all on the same stamps.
+fn write_sensor_logger_ios(dir: &Path, walk: &[ImuSample], platform: &str) {
+    std::fs::create_dir_all(dir).unwrap();
+    let write = |name: &str, text: String| std::fs::write(dir.join(name), text).unwrap();
+    write(
+        "Metadata.csv",
+        format!(
+            "version,device name,recording time,platform,appVersion\n2,iPhone 11 Pro Max,2021-07-20_21-03-53,{platform},1.6.0\n"
+        ),
+    );
+    let gravity =
+        |s: &ImuSample| s.orientation.unwrap().inverse() * Vector3::new(0.0, 0.0, 9.80665);
+    let vectors = |f: &dyn Fn(&ImuSample) -> Vector3<f64>| {
+        walk.iter()
+            .map(move |s| (s.stamp_ns, xyz(f(s))))
+            .collect::<Vec<_>>()
+            .into_iter()
+    };
+    write(
+        "Gyroscope.csv",
+        sensor_logger_csv("time,seconds_elapsed,z,y,x", vectors(&|s| s.gyro)),
+    );
+    write(
+        "Accelerometer.csv",
+        sensor_logger_csv(
+            "time,seconds_elapsed,z,y,x",
+            vectors(&|s| -(s.accel - gravity(s))),
+        ),
+    );
+    write(
+        "Gravity.csv",
+        sensor_logger_csv("time,seconds_elapsed,z,y,x", vectors(&|s| -gravity(s))),
+    );
+    write(
+        "Orientation.csv",
+        sensor_logger_csv(
+            "time,seconds_elapsed,yaw,qx,qz,roll,qw,qy,pitch",
+            walk.iter().map(|s| {
+                (
+                    s.stamp_ns,
+                    sensor_logger_quaternion(&s.orientation.unwrap()),
+                )
+            }),
+        ),
+    );
+}
+
+#[test]
+fn sensor_logger_ios_export_imports_as_the_walk_it_recorded_and_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let walk = sensor_logger_walk();
+    let export = dir.path().join("2021-07-20_21-03-53");
+    write_sensor_logger_ios(&export, &walk, "ios");
+    let bag = dir.path().join("walk");
+    run_ok(&[
+        "import",
+        "sensor-logger",
+        export.to_str().unwrap(),
+        "--out",
+        bag.to_str().unwrap(),
+    ]);
+    let imu: Vec<Imu> = decoded(&bag, "/imu");
+    assert_eq!(imu.len(), walk.len());
+    for (m, s) in imu.iter().zip(&walk) {
+        assert_eq!(m.header.stamp.to_nanos(), s.stamp_ns);
+        assert!((vec3(&m.angular_velocity) - s.gyro).norm() < 1e-9);
+        // iOS signs turned round: the specific force, gravity included, as Android reports it.
+        assert!(
+            (vec3(&m.linear_acceleration) - s.accel).norm() < 1e-9,
+            "{m:?}"
+        );
+        // North-west-up turned back into east-north-up.
+        assert!(rotation(&m.orientation).angle_to(&s.orientation.unwrap()) < 1e-9);
+    }
+    let out = run_ok(&["replay", bag.to_str().unwrap(), "--method", "pdr"]);
+    assert!(out.status.success());
+
+    // Told it is Android's, the same files have gravity upside down: refused, not imported.
+    let wrong = dir.path().join("wrong");
+    write_sensor_logger_ios(&wrong, &walk, "android");
+    let err = import_fails("sensor-logger", &wrong, &dir.path().join("wrong-bag"));
+    assert!(err.contains("degrees away from up"), "{err}");
+    assert!(!dir.path().join("wrong-bag").exists());
+}
+
+/// Android: TotalAcceleration.csv (gravity included) at half the gyroscope's rate, the
+/// orientation on stamps of its own, the newer column order, a repeated row, and a hole.
+#[test]
+fn sensor_logger_android_export_is_interpolated_onto_the_gyroscope() {
+    let dir = tempfile::tempdir().unwrap();
+    let walk = sensor_logger_walk();
+    let export = dir.path().join("export");
+    std::fs::create_dir_all(&export).unwrap();
+    let write = |name: &str, text: String| std::fs::write(export.join(name), text).unwrap();
+    write(
+        "metadata.csv",
+        "version,device name,recording time,platform,appVersion\n2,Pixel 7,2023-10-28_13-52-24,android,1.29.0\n".into(),
+    );
+    let mut gyro: Vec<_> = walk.iter().map(|s| (s.stamp_ns, xyz(s.gyro))).collect();
+    gyro.insert(10, gyro[10].clone());
+    write(
+        "Gyroscope.csv",
+        sensor_logger_csv("time,seconds_elapsed,z,y,x", gyro.into_iter()),
+    );
+    // Every other sample, and none for 0.5 s from sample 2000 (10 s in).
+    let kept = |i: usize| i % 2 == 0 && !(2000..2100).contains(&i);
+    write(
+        "TotalAcceleration.csv",
+        sensor_logger_csv(
+            "time,seconds_elapsed,z,y,x",
+            walk.iter()
+                .enumerate()
+                .filter(|(i, _)| kept(*i))
+                .map(|(_, s)| (s.stamp_ns, xyz(s.accel))),
+        ),
+    );
+    write(
+        "Orientation.csv",
+        sensor_logger_csv(
+            "time,seconds_elapsed,qz,qy,qx,qw,roll,pitch,yaw",
+            walk.iter().map(|s| {
+                (
+                    s.stamp_ns,
+                    sensor_logger_quaternion(&s.orientation.unwrap()),
+                )
+            }),
+        ),
+    );
+    let bag = dir.path().join("walk.mcap");
+    let o = run_ok(&[
+        "import",
+        "sensor-logger",
+        export.to_str().unwrap(),
+        "--out",
+        bag.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    // Left out: the samples inside the hole (from the last row before it to the first after),
+    // and any past the last acceleration row.
+    let rows: Vec<i64> = (0..walk.len())
+        .filter(|i| kept(*i))
+        .map(|i| walk[i].stamp_ns)
+        .collect();
+    let left_out = walk
+        .iter()
+        .filter(|s| {
+            let t = s.stamp_ns;
+            t > *rows.last().unwrap() || (t > walk[1998].stamp_ns && t < walk[2100].stamp_ns)
+        })
+        .count();
+    assert!(
+        err.contains(&format!(
+            "android recording; {left_out} gyroscope samples left out"
+        )),
+        "{err}"
+    );
+    assert!(
+        err.contains("1 rows with a repeated stamp dropped"),
+        "{err}"
+    );
+    let imu: Vec<Imu> = decoded(&bag, "/imu");
+    assert_eq!(imu.len(), walk.len() - left_out);
+    let by_stamp: std::collections::HashMap<i64, &ImuSample> =
+        walk.iter().map(|s| (s.stamp_ns, s)).collect();
+    let index: std::collections::HashMap<i64, usize> = walk
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.stamp_ns, i))
+        .collect();
+    for m in &imu {
+        let t = m.header.stamp.to_nanos();
+        let (s, i) = (by_stamp[&t], index[&t]);
+        let a = vec3(&m.linear_acceleration);
+        if i % 2 == 0 {
+            assert!((a - s.accel).norm() < 1e-9, "on a row of its own");
+        } else {
+            // Between its neighbours' rows, component by component.
+            let (lo, hi) = (walk[i - 1].accel, walk[i + 1].accel);
+            for k in 0..3 {
+                let (min, max) = (lo[k].min(hi[k]), lo[k].max(hi[k]));
+                assert!(a[k] >= min - 1e-9 && a[k] <= max + 1e-9, "sample {i}");
+            }
+        }
+        assert!(rotation(&m.orientation).angle_to(&s.orientation.unwrap()) < 1e-9);
+    }
+    run_ok(&["replay", bag.to_str().unwrap(), "--method", "pdr"]);
+}
