@@ -529,7 +529,7 @@ fn sensor_logger_android_export_is_interpolated_onto_the_gyroscope() {
         sensor_logger_csv("time,seconds_elapsed,z,y,x", gyro.into_iter()),
     );
     // Every other sample, and none for 0.5 s from sample 2000 (10 s in).
-    let kept = |i: usize| i % 2 == 0 && !(2000..2100).contains(&i);
+    let kept = |i: usize| i.is_multiple_of(2) && !(2000..2100).contains(&i);
     write(
         "TotalAcceleration.csv",
         sensor_logger_csv(
