@@ -367,7 +367,9 @@ mod tests {
         assert_eq!(value("dropped non-finite"), "1");
         assert_eq!(value("orientation source"), "ahrs");
         assert_eq!(value("input rate (Hz)"), "200.0");
-        assert_eq!(value("latency p50 (ms)"), "10.00");
+        // The histogram's buckets are 2 % wide.
+        let p50: f64 = value("latency p50 (ms)").parse().unwrap();
+        assert!((p50 - 10.0).abs() < 0.3, "{p50}");
         assert_eq!(report.header.stamp.to_nanos(), 7);
         let next = d.report(totals, start + Duration::from_millis(1500), 8);
         assert_eq!(
