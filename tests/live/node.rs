@@ -349,11 +349,19 @@ fn bad_imu_messages_are_skipped_counted_and_diagnosed() {
     }
     assert_eq!(count(last, "holes"), 0);
     assert!(count(last, "accepted") > 400, "{last}");
-    // WARN (1) while the bad samples come, naming them.
-    let warned = reports.iter().find(|r| r["level"] == 1).expect("a WARN");
-    let message = warned["message"].as_str().unwrap();
-    assert!(message.contains("samples dropped (non-finite"), "{message}");
-    assert!(message.contains("unreadable"), "{message}");
+    // WARN (1) while the bad samples come, naming them (and whatever else the period had, such
+    // as a low rate in the periods where the playing starts or stops).
+    let messages: Vec<&str> = reports
+        .iter()
+        .filter(|r| r["level"] == 1)
+        .map(|r| r["message"].as_str().unwrap())
+        .collect();
+    assert!(
+        messages
+            .iter()
+            .any(|m| m.contains("samples dropped (non-finite") && m.contains("unreadable")),
+        "{messages:?}"
+    );
     let rate = reports
         .iter()
         .map(|r| {
