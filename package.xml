@@ -13,7 +13,9 @@
 
   <!-- The node speaks DDS through its own Rust crates (ros2-client, RustDDS): it links no ROS
        library and needs no ROS package at build or run time. colcon-ros-cargo builds it with
-       cargo-ament-build (docs/colcon.md). -->
+       cargo-ament-build (docs/colcon.md). OpenSSL is for DDS Security (SROS2). -->
+  <build_depend>libssl-dev</build_depend>
+  <exec_depend>openssl</exec_depend>
   <export>
     <build_type>ament_cargo</build_type>
   </export>

@@ -55,10 +55,11 @@ fn measure(
     };
     params.inference.kernel = kernel;
     let (stop, stopped) = smol::channel::bounded(1);
+    let player_env = env.clone();
     let node = thread::spawn(move || node::run(&params, &RosArgs::default(), env, stopped));
 
-    let context =
-        Context::from_domain_participant(env.participant().expect("participant")).expect("context");
+    let context = Context::from_domain_participant(player_env.participant().expect("participant"))
+        .expect("context");
     let mut player = context
         .new_node(
             NodeName::new("/", "latency_bench").unwrap(),
@@ -126,6 +127,7 @@ fn main() {
     let env = Environment {
         domain_id: domain,
         range: DiscoveryRange::Localhost,
+        security: None,
     };
     let messages = imu_messages(seconds);
     let kernel = Runner::from_env().expect("a kernel this CPU has");
@@ -139,7 +141,7 @@ fn main() {
     println!("| method | outputs | p50 ms | p99 ms | dropped IMU |");
     println!("|---|---|---|---|---|");
     for method in &methods {
-        let stats = measure(method, kernel, &messages, env);
+        let stats = measure(method, kernel, &messages, env.clone());
         let ms = |q: f64| {
             stats
                 .latency

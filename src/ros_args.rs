@@ -1,6 +1,6 @@
 //! The standard ROS 2 command-line arguments a launch file passes to a node:
 //! `--ros-args [--params-file F] [-p name:=value] [-r from:=to] [-r __node:=N] [-r __ns:=/NS]
-//! [--log-level L] [--]`. ros2-client parses none of them, so the node does.
+//! [-e /ENCLAVE] [--log-level L] [--]`. ros2-client parses none of them, so the node does.
 
 use std::path::PathBuf;
 
@@ -15,6 +15,8 @@ pub struct RosArgs {
     pub node_name: Option<String>,
     pub namespace: Option<String>,
     pub log_level: Option<String>,
+    /// `-e /NAME`: the SROS2 enclave (`ROS_SECURITY_ENCLAVE_OVERRIDE` wins over it).
+    pub enclave: Option<String>,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -77,6 +79,7 @@ impl RosArgs {
                         }
                     }
                     "--log-level" => ros.log_level = Some(value()?),
+                    "-e" | "--enclave" => ros.enclave = Some(value()?),
                     other => return Err(RosArgsError::Unknown(other.to_string())),
                 }
             }
@@ -114,7 +117,7 @@ mod tests {
         let (own, ros) = RosArgs::split(&args(
             "run --verbose --ros-args --params-file a.yaml -p pipeline.stride:=20 \
              -p method:=pdr -p output.velocity_std:=0.3 -r __node:=pdr_odom -r __ns:=/robot \
-             -r imu:=/phone/imu -r pdr_odom:odom:=/io/odom --log-level debug -- --extra",
+             -r imu:=/phone/imu -r pdr_odom:odom:=/io/odom --log-level debug -e /io/node -- --extra",
         ))
         .unwrap();
         assert_eq!(own, args("run --verbose --extra"));
@@ -128,6 +131,7 @@ mod tests {
         assert_eq!(ros.node_name.as_deref(), Some("pdr_odom"));
         assert_eq!(ros.namespace.as_deref(), Some("/robot"));
         assert_eq!(ros.log_level.as_deref(), Some("debug"));
+        assert_eq!(ros.enclave.as_deref(), Some("/io/node"));
         assert_eq!(ros.remap("pdr_odom", "imu"), "/phone/imu");
         assert_eq!(ros.remap("pdr_odom", "odom"), "/io/odom");
         assert_eq!(ros.remap("other_node", "odom"), "odom");

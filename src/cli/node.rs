@@ -49,7 +49,7 @@ fn init_logging(level: Option<&str>) -> Result<(), CliError> {
 
 pub fn run_node(args: &RunArgs, ros: &RosArgs) -> Result<(), CliError> {
     init_logging(ros.log_level.as_deref())?;
-    let env = Environment::from_env().map_err(NodeError::from)?;
+    let env = Environment::from_env(ros.enclave.as_deref()).map_err(NodeError::from)?;
     let mut params = resolve_params(args.params.as_ref(), ros)?;
     args.engine.apply(&mut params.inference)?;
     if let Some(m) = &args.method {

@@ -1,10 +1,16 @@
-//! The DDS participant the ROS 2 environment asks for: `ROS_DOMAIN_ID` and
-//! `ROS_AUTOMATIC_DISCOVERY_RANGE`, with rmw's names and meanings. ros2-client reads neither
-//! (its `Context::new()` always joins domain 0 on every interface), so the node does.
+//! The DDS participant the ROS 2 environment asks for: `ROS_DOMAIN_ID`,
+//! `ROS_AUTOMATIC_DISCOVERY_RANGE` and SROS2's variables ([`security`](super::security)), with
+//! rmw's names and meanings. ros2-client reads none of them (its `Context::new()` always joins
+//! domain 0 on every interface, unsecured), so the node does.
 
 use std::net::Ipv4Addr;
+use std::path::PathBuf;
 
-use ros2_client::dds::rustdds::{DomainParticipant, DomainParticipantBuilder};
+use ros2_client::dds::rustdds::{
+    DomainParticipant, DomainParticipantBuilder, DomainParticipantSecurityConfigFiles,
+};
+
+use super::security::{self, SecurityError};
 
 /// Where discovery may reach.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -18,10 +24,12 @@ pub enum DiscoveryRange {
     Off,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Environment {
     pub domain_id: u16,
     pub range: DiscoveryRange,
+    /// The SROS2 enclave folder; `None` runs unsecured.
+    pub security: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -31,16 +39,22 @@ pub enum EnvironmentError {
     DomainId(String),
     #[error("ROS_AUTOMATIC_DISCOVERY_RANGE=`{0}`: use LOCALHOST, SUBNET, OFF or SYSTEM_DEFAULT")]
     Range(String),
+    #[error(transparent)]
+    Security(#[from] SecurityError),
 }
 
 impl Environment {
-    pub fn from_env() -> Result<Self, EnvironmentError> {
-        Environment::from_vars(|k| std::env::var(k).ok())
+    /// `enclave` is `--ros-args --enclave`'s value.
+    pub fn from_env(enclave: Option<&str>) -> Result<Self, EnvironmentError> {
+        Environment::from_vars(|k| std::env::var(k).ok(), enclave)
     }
 
-    /// Unset or empty variables take rmw's defaults (domain 0, SUBNET); the deprecated
-    /// `ROS_LOCALHOST_ONLY=1` still means LOCALHOST when no range is given.
-    pub fn from_vars(var: impl Fn(&str) -> Option<String>) -> Result<Self, EnvironmentError> {
+    /// Unset or empty variables take rmw's defaults (domain 0, SUBNET, unsecured); the
+    /// deprecated `ROS_LOCALHOST_ONLY=1` still means LOCALHOST when no range is given.
+    pub fn from_vars(
+        var: impl Fn(&str) -> Option<String>,
+        enclave: Option<&str>,
+    ) -> Result<Self, EnvironmentError> {
         let set = |k: &str| {
             var(k)
                 .map(|v| v.trim().to_string())
@@ -67,7 +81,12 @@ impl Environment {
             Some("OFF") => DiscoveryRange::Off,
             Some(other) => return Err(EnvironmentError::Range(other.to_string())),
         };
-        Ok(Environment { domain_id, range })
+        let security = security::enclave_folder(&var, enclave)?;
+        Ok(Environment {
+            domain_id,
+            range,
+            security,
+        })
     }
 
     pub fn participant(&self) -> ros2_client::CreateResult<DomainParticipant> {
@@ -78,6 +97,13 @@ impl Environment {
                 builder.with_only_networks([Ipv4Addr::LOCALHOST])
             }
         };
+        let builder = match &self.security {
+            None => builder,
+            // The keys `ros2 security` writes are not password-protected.
+            Some(folder) => builder.builtin_security(
+                DomainParticipantSecurityConfigFiles::with_ros_default_names(folder, String::new()),
+            ),
+        };
         Ok(builder.build()?)
     }
 }
@@ -87,12 +113,15 @@ mod tests {
     use super::*;
 
     fn env(pairs: &[(&str, &str)]) -> Result<Environment, EnvironmentError> {
-        Environment::from_vars(|k| {
-            pairs
-                .iter()
-                .find(|(name, _)| *name == k)
-                .map(|(_, v)| v.to_string())
-        })
+        Environment::from_vars(
+            |k| {
+                pairs
+                    .iter()
+                    .find(|(name, _)| *name == k)
+                    .map(|(_, v)| v.to_string())
+            },
+            None,
+        )
     }
 
     #[test]
@@ -101,7 +130,8 @@ mod tests {
             env(&[]).unwrap(),
             Environment {
                 domain_id: 0,
-                range: DiscoveryRange::Subnet
+                range: DiscoveryRange::Subnet,
+                security: None,
             }
         );
         let e = env(&[

@@ -10,6 +10,7 @@ pub mod diagnostics;
 pub mod environment;
 pub mod latency;
 pub mod parameters;
+pub mod security;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -193,10 +194,16 @@ pub fn run(
     let spinner = node.spinner()?;
     let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
     info!(
-        "{} on domain {} ({:?}): {} ({}) -> {}, {}; method {}{}, twist std {:.3} m/s",
+        "{} on domain {} ({:?}, {}): {} ({}) -> {}, {}; method {}{}, twist std {:.3} m/s",
         node.fully_qualified_name(),
         env.domain_id,
         env.range,
+        env.security
+            .as_ref()
+            .map_or("unsecured".to_string(), |f| format!(
+                "SROS2 enclave {}",
+                f.display()
+            )),
         names.imu,
         msgs::Imu::TYPE_NAME,
         names.odom,

@@ -14,7 +14,7 @@ use inertial_odometry::node::parameters;
 use inertial_odometry::params::Params;
 
 /// `inertial_odometry run ARGS` on loopback in `domain`, logging to `log`; `env` may override.
-fn node_command(domain: u32, log: &Path, args: &[&str], env: &[(&str, &str)]) -> Command {
+pub fn node_command(domain: u32, log: &Path, args: &[&str], env: &[(&str, &str)]) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"));
     cmd.arg("run")
         .args(args)

@@ -3,39 +3,18 @@
 //! DDS delivers is taken by the pipeline (none dropped by us).
 
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use inertial_odometry::msgs;
+use crate::node::node_command;
+use crate::player::{Player, imu_at, stop_node};
 use inertial_odometry::node::environment::{DiscoveryRange, Environment};
-use inertial_odometry::sim::{Event, SimConfig, SimError, simulate};
-use ros2_client::qos::History;
-use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile};
 
 fn seconds() -> f64 {
     std::env::var("IO_SOAK_SECONDS")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(45.0)
-}
-
-fn imu_at(rate: f64, seconds: f64) -> Vec<msgs::Imu> {
-    let config = SimConfig {
-        imu_rate: rate,
-        duration: seconds,
-        jitter: 0.2 / rate,
-        ..SimConfig::default()
-    };
-    let mut out = Vec::new();
-    simulate::<SimError>(&config, |e| {
-        if let Event::Imu(m) = e {
-            out.push(m);
-        }
-        Ok(())
-    })
-    .unwrap();
-    out
 }
 
 fn rss_kb(pid: u32) -> u64 {
@@ -48,7 +27,7 @@ fn rss_kb(pid: u32) -> u64 {
 }
 
 /// The number after `key` in the node's shutdown line.
-fn logged(log: &str, key: &str) -> u64 {
+pub fn logged(log: &str, key: &str) -> u64 {
     let line = log
         .lines()
         .find(|l| l.contains("stopping:"))
@@ -75,68 +54,30 @@ struct Soak {
 
 fn soak(domain: u16, rate: f64, log_path: &Path) -> Soak {
     let messages = imu_at(rate, seconds());
-    let mut node = Command::new(env!("CARGO_BIN_EXE_inertial_odometry"))
-        .args(["run", "--method", "ronin-resnet"])
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        .env_remove("RUST_LOG")
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(log_path).unwrap())
+    let node = node_command(domain.into(), log_path, &["--method", "ronin-resnet"], &[])
         .spawn()
         .expect("start the node");
     let env = Environment {
         domain_id: domain,
         range: DiscoveryRange::Localhost,
+        security: None,
     };
-    let context = Context::from_domain_participant(env.participant().unwrap()).unwrap();
-    let mut player = context
-        .new_node(
-            NodeName::new("/", "soak_player").unwrap(),
-            NodeOptions::new(),
-        )
-        .unwrap();
-    // A deep writer history: with keep-last 1, RustDDS overwrites samples not yet sent.
-    let qos = QosProfile::subscription_default().history(History::KeepLast { depth: 1000 });
-    let topic = player
-        .create_topic(
-            &Name::new("/imu", "data").unwrap(),
-            inertial_odometry::node::dds_type::<msgs::Imu>(),
-            &qos,
-        )
-        .unwrap();
-    let publisher = player
-        .create_publisher::<msgs::Imu>(&topic, Some(qos))
-        .unwrap();
-    let spinner = player.spinner().unwrap();
-    let spin = thread::spawn(move || smol::block_on(spinner.spin()));
-    smol::block_on(publisher.wait_for_subscription(&player));
-    thread::sleep(Duration::from_millis(500));
-    let start = Instant::now();
-    let first = messages[0].header.stamp.to_nanos();
+    let player = Player::new(&env, "soak_player");
+    assert!(
+        player.wait_for_node(Duration::from_secs(30)),
+        "the node did not appear"
+    );
     let mut rss_start_kb = None;
-    for m in &messages {
-        let due = start + Duration::from_nanos((m.header.stamp.to_nanos() - first) as u64);
-        if let Some(wait) = due.checked_duration_since(Instant::now()) {
-            thread::sleep(wait);
-        }
-        publisher.publish(m.clone()).expect("publish");
+    player.play(&messages, |elapsed| {
         // Past start-up (weights loaded, first windows run): the baseline.
-        if rss_start_kb.is_none() && start.elapsed() > Duration::from_secs(10) {
+        if rss_start_kb.is_none() && elapsed > Duration::from_secs(10) {
             rss_start_kb = Some(rss_kb(node.id()));
         }
-    }
+    });
     thread::sleep(Duration::from_millis(1500));
     let rss_end_kb = rss_kb(node.id());
-    Command::new("kill")
-        .args(["-TERM", &node.id().to_string()])
-        .status()
-        .unwrap();
-    let status = node.wait().unwrap();
-    drop(publisher);
-    drop(player);
-    let _ = spin.join();
-    let log = std::fs::read_to_string(log_path).unwrap();
-    assert_eq!(status.code(), Some(0), "{log}");
+    let log = stop_node(node, log_path);
+    player.leave();
     Soak {
         published: messages.len() as u64,
         received: logged(&log, "IMU messages"),

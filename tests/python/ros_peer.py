@@ -61,6 +61,14 @@ def main():
     ap.add_argument("--seconds", type=float, default=None, help="play only this much")
     ap.add_argument("--timeout", type=float, default=30.0, help="to find the node")
     ap.add_argument(
+        "--blind",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="do not wait for the node: spin this long, play anyway and read no parameters "
+        "(an intruder that cannot see a secured node)",
+    )
+    ap.add_argument(
         "--bad-every",
         type=int,
         default=0,
@@ -129,12 +137,14 @@ def main():
 
     # Both directions matched before the first sample (volatile QoS loses what comes earlier).
     deadline = time.monotonic() + args.timeout
-    while imu_pub.get_subscription_count() == 0 or node.count_publishers("/odom") == 0:
+    while args.blind is None and (
+        imu_pub.get_subscription_count() == 0 or node.count_publishers("/odom") == 0
+    ):
         if time.monotonic() > deadline:
             print("the node did not appear", file=sys.stderr)
             return 2
         rclpy.spin_once(node, timeout_sec=0.1)
-    settle = time.monotonic() + 1.0
+    settle = time.monotonic() + (1.0 if args.blind is None else args.blind)
     while time.monotonic() < settle:
         rclpy.spin_once(node, timeout_sec=0.05)
 
@@ -163,7 +173,14 @@ def main():
     graph = {
         "nodes": [ns.rstrip("/") + "/" + n for n, ns in node.get_node_names_and_namespaces()],
         "topics": {name: types for name, types in node.get_topic_names_and_types()},
+        "imu_subscribers": imu_pub.get_subscription_count(),
     }
+    if args.blind is not None:
+        with open(args.out, "w") as f:
+            json.dump({"imu_published": len(messages), "odom": odoms, "graph": graph}, f)
+        node.destroy_node()
+        rclpy.shutdown()
+        return 0
     names = call(node, node.create_client(ListParameters, fqn + "/list_parameters"), ListParameters.Request())
     param_names = sorted(names.result.names) if names else []
     got = call(
