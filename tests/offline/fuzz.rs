@@ -268,3 +268,35 @@ fn the_pipeline_takes_arbitrary_imu_sequences() {
         }
     });
 }
+
+/// What each libFuzzer target (`fuzz/`, `scripts/fuzz.sh`) does with an input, compiled here on
+/// stable so the fast tier reruns the inputs that once crashed one.
+#[path = "../../fuzz/src/lib.rs"]
+mod fuzz_targets;
+
+/// Every kept crash input (`tests/fuzz-regressions/TARGET/`), and a few empty, tiny and random
+/// inputs, through every coverage-guided target's entry point: no panic.
+#[test]
+fn fuzz_targets_survive_kept_crashes_and_trivial_inputs() {
+    let kept = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-regressions");
+    let mut rng = Rng::new(7, 0xF022, 1);
+    let mut trivial: Vec<Vec<u8>> = vec![vec![], vec![0], vec![0xff; 4], vec![0xff; 64]];
+    trivial.extend((0..8).map(|_| random_bytes(&mut rng, 256)));
+    for (name, target) in fuzz_targets::TARGETS {
+        let mut inputs: Vec<(String, Vec<u8>)> = trivial
+            .iter()
+            .enumerate()
+            .map(|(i, b)| (format!("trivial {i}"), b.clone()))
+            .collect();
+        if let Ok(dir) = std::fs::read_dir(kept.join(name)) {
+            for entry in dir {
+                let path = entry.unwrap().path();
+                inputs.push((path.display().to_string(), std::fs::read(&path).unwrap()));
+            }
+        }
+        for (what, data) in &inputs {
+            let outcome = catch_unwind(AssertUnwindSafe(|| target(data)));
+            assert!(outcome.is_ok(), "{name}: {what} panicked");
+        }
+    }
+}

@@ -1,0 +1,2 @@
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| inertial_odometry_fuzz::import_oxiod(data));
