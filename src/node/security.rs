@@ -32,11 +32,11 @@ pub enum Strategy {
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SecurityError {
-    #[error("SROS2 (ROS_SECURITY_STRATEGY=Enforce): ROS_SECURITY_KEYSTORE is not set")]
+    #[error("SROS2: ROS_SECURITY_KEYSTORE is not set")]
     NoKeystore,
-    #[error("SROS2 (ROS_SECURITY_STRATEGY=Enforce): enclave `{enclave}` has no folder {}", .folder.display())]
+    #[error("SROS2: enclave `{enclave}` has no folder {}", .folder.display())]
     NoEnclave { enclave: String, folder: PathBuf },
-    #[error("SROS2 (ROS_SECURITY_STRATEGY=Enforce): {} is missing from the enclave", .0.display())]
+    #[error("SROS2: {} is missing from the enclave", .0.display())]
     MissingFile(PathBuf),
     #[error("SROS2: enclave `{0}` must be an absolute name (start with /)")]
     EnclaveName(String),
@@ -66,11 +66,7 @@ pub fn enclave_folder(
     match secure_root(set("ROS_SECURITY_KEYSTORE").as_deref(), &name) {
         Ok(folder) => Ok(Some(folder)),
         Err(e) if strategy == Strategy::Permissive => {
-            warn!(
-                "{}; running unsecured (ROS_SECURITY_STRATEGY is not Enforce)",
-                e.to_string()
-                    .replace(" (ROS_SECURITY_STRATEGY=Enforce)", "")
-            );
+            warn!("{e}; running unsecured (ROS_SECURITY_STRATEGY is not Enforce)");
             Ok(None)
         }
         Err(e) => Err(e),
