@@ -49,6 +49,7 @@ inertial_odometry:
       no_imu_warning_period: 5.0  # s without IMU before a warning (and /diagnostics ERROR)
       diagnostics_period: 1.0     # s between /diagnostics reports
       min_input_rate: 45.0        # IMU messages/s; fewer, and /diagnostics warns
+      threads: 1                  # threads the network runs on (0: one per core); docs/node.md, Latency
     inference:
       # auto: INERTIAL_ODOMETRY_KERNEL if set, else the fastest this CPU has (avx512, avx2,
       # portable); burn: burn's own modules (the reference, slower).

@@ -50,6 +50,10 @@ pub struct NodeConfig {
     pub diagnostics_period: f64,
     /// An input rate under this (messages a second), and `/diagnostics` warns.
     pub min_input_rate: f64,
+    /// Threads the network runs on (the process's rayon pool, over which a window's matrix
+    /// products are shared); 0: one per core. One keeps a window from waiting on a thread that
+    /// another process has taken the core of (docs/node.md, Latency).
+    pub threads: usize,
 }
 
 impl Default for NodeConfig {
@@ -60,6 +64,7 @@ impl Default for NodeConfig {
             no_imu_warning_period: 5.0,
             diagnostics_period: 1.0,
             min_input_rate: 45.0,
+            threads: 1,
         }
     }
 }

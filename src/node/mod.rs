@@ -183,6 +183,8 @@ pub fn run(
     env: Environment,
     stop: Receiver<()>,
 ) -> Result<NodeStats, NodeError> {
+    // Before the weights load: compiling them uses the pool too, and fixes its size.
+    size_threads(params.node.threads);
     let source = params.source(&params.method.into())?;
     let outputs = Outputs::new(&params.output, source.measured_rmse())?;
     let pipeline = Pipeline::new(&params.pipeline, source);
@@ -399,6 +401,21 @@ impl NodeStats {
             self.publish_errors,
             self.latency.summary()
         )
+    }
+}
+
+/// Sizes the process's rayon pool, which the networks' matrix products follow; it is sized once
+/// per process, so a second node in the same process runs with the first one's.
+fn size_threads(threads: usize) {
+    let built = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("inference-{i}"))
+        .build_global();
+    if built.is_err() && threads != 0 && rayon::current_num_threads() != threads {
+        warn!(
+            "node.threads {threads} not applied: this process already runs {} inference threads",
+            rayon::current_num_threads()
+        );
     }
 }
 
