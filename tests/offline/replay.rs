@@ -135,6 +135,8 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     assert!((0.0..=1.0).contains(&e.metrics.within_std));
     let untold = Metrics {
         within_std: f64::NAN,
+        twist_coverage: Default::default(),
+        position_coverage: Default::default(),
         ..e.metrics
     };
     assert_eq!(format!("{untold:?}"), format!("{:?}", whole.metrics));

@@ -2,6 +2,7 @@
 
 use serde_json::{Map, Value, json};
 
+use crate::eval::calibration::{Coverage, HORIZONS_S};
 use crate::eval::{EvalConfig, Score};
 use crate::perturb::Perturbation;
 use crate::velocity::VelocityError;
@@ -206,7 +207,7 @@ fn table(
 }
 
 /// A method's window velocity errors pooled over its dense bags' windows: what a source's twist
-/// covariance is made from.
+/// covariance is made from, and how well the reported one covered them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pooled {
     pub rmse: f64,
@@ -215,6 +216,9 @@ pub struct Pooled {
     pub windows: usize,
     /// Share of components within the reported twist deviation (NaN if not reported).
     pub within_std: f64,
+    pub twist: Coverage,
+    /// The drift over each of [`HORIZONS_S`] against the integrated twist deviation.
+    pub position: [Coverage; HORIZONS_S.len()],
 }
 
 impl From<Pooled> for VelocityError {
@@ -229,7 +233,9 @@ impl From<Pooled> for VelocityError {
 }
 
 pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
-    let (mut sx, mut sy, mut within, mut n) = (0.0, 0.0, 0.0, 0usize);
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    let mut twist = Coverage::default();
+    let mut position = [Coverage::default(); HORIZONS_S.len()];
     for m in rows
         .iter()
         .filter(|r| r.method == method)
@@ -239,8 +245,11 @@ pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
         let w = m.windows as f64;
         sx += m.vel_window_x.powi(2) * w;
         sy += m.vel_window_y.powi(2) * w;
-        within += m.within_std * w;
         n += m.windows;
+        twist.merge(&m.twist_coverage);
+        for (p, c) in position.iter_mut().zip(&m.position_coverage) {
+            p.merge(c);
+        }
     }
     (n > 0).then(|| {
         let n_f = n as f64;
@@ -249,31 +258,55 @@ pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
             std_x: (sx / n_f).sqrt(),
             std_y: (sy / n_f).sqrt(),
             windows: n,
-            within_std: within / n_f,
+            within_std: twist.share(1),
+            twist,
+            position,
         }
     })
 }
 
-/// How well each method's reported twist deviation matches its window velocity errors.
+/// How well each method's reported twist deviation matches its window velocity errors, and the
+/// position deviation an EKF integrating that twist would claim matches the drift.
 fn calibration(rows: &[Row]) -> String {
     let mw = method_width(rows);
     let mut out = format!(
-        "\ntwist calibration (window velocity error pooled over windows; within std: share of x and y errors under the reported std, ~68 % when calibrated)\n{:<mw$}  {:>8}  {:>10}  {:>10}  {:>10}  {:>10}\n",
-        "method", "windows", "RMSE m/s", "x m/s", "y m/s", "within std"
+        "\ntwist calibration (window velocity error pooled over windows; within k std: share of x and y errors under k reported std, 68 / 95 / 99.7 % when calibrated; NLL: mean 2-D Gaussian negative log-likelihood)\n{:<mw$}  {:>8}  {:>10}  {:>10}  {:>10}  {:>10}  {:>10}  {:>10}  {:>8}\n",
+        "method", "windows", "RMSE m/s", "x m/s", "y m/s", "within std", "2 std", "3 std", "NLL"
     );
+    let mut position = format!(
+        "\nposition calibration (drift over each horizon against the std an EKF integrating the twist messages as independent claims, std * sqrt(dt * h) per axis: within std, 68 % when calibrated / mean NEES, 2 when calibrated)\n{:<mw$}",
+        "method"
+    );
+    for h in HORIZONS_S {
+        position.push_str(&format!("  {:>16}", format!("{h:.0} s")));
+    }
+    position.push('\n');
     for method in methods(rows) {
         if let Some(p) = pooled(rows, method) {
             out.push_str(&format!(
-                "{method:<mw$}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>9.1}%\n",
+                "{method:<mw$}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>9.1}%  {:>9.1}%  {:>9.1}%  {:>8.3}\n",
                 p.windows,
                 p.rmse,
                 p.std_x,
                 p.std_y,
-                p.within_std * 100.0
+                p.within_std * 100.0,
+                p.twist.share(2) * 100.0,
+                p.twist.share(3) * 100.0,
+                p.twist.mean(),
             ));
+            if p.position.iter().any(|c| c.errors > 0) {
+                position.push_str(&format!("{method:<mw$}"));
+                for c in &p.position {
+                    position.push_str(&format!(
+                        "  {:>16}",
+                        format!("{:.1}% / {:.2}", c.share(1) * 100.0, c.mean())
+                    ));
+                }
+                position.push('\n');
+            }
         }
     }
-    out
+    out + &position
 }
 
 /// Each method's pooled window velocity error, as `models/velocity-error.json` keeps it for the
@@ -533,8 +566,21 @@ pub fn json(rows: &[Row], config: &EvalConfig, variants: &[Variant]) -> Value {
                 o.insert(
                     "velocity_error".into(),
                     json!({"rmse": p.rmse, "std_x": p.std_x, "std_y": p.std_y,
-                           "windows": p.windows, "within_std": number(p.within_std)}),
+                           "windows": p.windows, "within_std": number(p.within_std),
+                           "within_2_std": number(p.twist.share(2)),
+                           "within_3_std": number(p.twist.share(3)),
+                           "nll": number(p.twist.mean())}),
                 );
+                let position: Vec<Value> = HORIZONS_S
+                    .iter()
+                    .zip(&p.position)
+                    .map(|(h, c)| {
+                        json!({"horizon_s": h, "drifts": c.errors,
+                               "within_std": number(c.share(1)),
+                               "within_2_std": number(c.share(2)), "nees": number(c.mean())})
+                    })
+                    .collect();
+                o.insert("position_calibration".into(), json!(position));
             }
             summary.push(Value::Object(o));
         }
@@ -577,6 +623,8 @@ mod tests {
                 vel_window_y: 0.15,
                 windows: 4,
                 within_std: 0.5,
+                twist_coverage: Default::default(),
+                position_coverage: Default::default(),
                 length: 3.0,
                 gt_length: 4.0,
                 frames: 10,
@@ -634,6 +682,49 @@ mod tests {
         assert_eq!(s["ground_truth"], "waypoints");
         assert_eq!(s["distance_ratio_median"], 1.0);
         assert_eq!(s["waypoint_ate_walk_mean"], 2.5);
+    }
+
+    #[test]
+    fn coverage_is_pooled_over_the_bags_and_printed_per_horizon() {
+        let mut twist = Coverage::default();
+        // Two windows: (0.1, 0.1) inside 1 std of 0.2, (0.5, 0.3) within 3 and 2 std.
+        twist.add_twist(nalgebra::Vector2::new(0.1, 0.1), 0.2);
+        let mut other = Coverage::default();
+        other.add_twist(nalgebra::Vector2::new(0.5, 0.3), 0.2);
+        let mut drift = Coverage::default();
+        drift.add_position(nalgebra::Vector2::new(1.0, 0.0), 1.0);
+        let scored = |bag: &str, twist: Coverage| {
+            let mut r = row(bag, "pdr", 1.0);
+            if let Score::Dense(m) = &mut r.metrics {
+                m.twist_coverage = twist;
+                m.position_coverage = [drift, Coverage::default(), Coverage::default()];
+            }
+            r
+        };
+        let rows = [scored("a", twist), scored("b", other)];
+        let p = pooled(&rows, "pdr").unwrap();
+        assert_eq!(
+            (p.within_std, p.twist.share(2), p.twist.share(3)),
+            (0.5, 0.75, 1.0)
+        );
+        assert_eq!((p.position[0].errors, p.position[0].mean()), (2, 1.0));
+        let t = text(&rows, &EvalConfig::default(), &[]);
+        let line = t
+            .lines()
+            .skip_while(|l| !l.starts_with("position calibration"))
+            .find(|l| l.starts_with("pdr"))
+            .unwrap_or_else(|| panic!("{t}"));
+        // 10 s: both components within 1 std (|1.0| <= 1), NEES 1; nothing at 30 and 60 s.
+        assert!(
+            line.contains("100.0% / 1.00") && line.contains("NaN% / NaN"),
+            "{t}"
+        );
+        let j = json(&rows, &EvalConfig::default(), &[]);
+        let h = &j["summary"][0]["position_calibration"][0];
+        assert_eq!(
+            (h["horizon_s"].as_f64(), h["nees"].as_f64()),
+            (Some(10.0), Some(1.0))
+        );
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! grow with the recording, so an hour-long replay is scored as it is read. Ground truth that is
 //! sparse fixes (a surveyor's waypoints) is scored at the fixes instead ([`waypoints`]).
 
+pub mod calibration;
 pub mod waypoints;
 
 use std::collections::VecDeque;
@@ -19,6 +20,7 @@ use serde::Serialize;
 
 use crate::align::yaw;
 use crate::pipeline::Estimate;
+use calibration::{Coverage, HORIZONS_S, integrated_std};
 use waypoints::{WaypointMetrics, Waypoints};
 
 /// One ground-truth pose (mocap), world frame of the recording.
@@ -237,6 +239,12 @@ pub struct Metrics {
     /// standard deviation the odometry reports (about 68 % for a calibrated Gaussian; `NaN`
     /// when the scorer was not told it).
     pub within_std: f64,
+    /// The window velocity errors against the reported twist deviation (empty when the scorer
+    /// was not told it).
+    pub twist_coverage: Coverage,
+    /// The drift over each of [`HORIZONS_S`] against the deviation an EKF integrating the twist
+    /// would claim for it (empty when not told the twist deviation, or shorter runs).
+    pub position_coverage: [Coverage; HORIZONS_S.len()],
     /// Horizontal path length of the scored estimate and of the ground truth at the same
     /// frames, m (their ratio shows a scale error).
     pub length: f64,
@@ -262,6 +270,7 @@ pub struct Evaluation {
 }
 
 /// A bag's metrics, by the kind of its ground truth.
+#[allow(clippy::large_enum_variant)] // one per bag and method, never in a hot loop
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Score {
     Dense(Metrics),
@@ -329,6 +338,8 @@ struct Drift {
     recent: VecDeque<Frame>,
     sum: f64,
     pairs: usize,
+    /// Each drift scored against this deviation per axis, when given.
+    coverage: Option<(f64, Coverage)>,
 }
 
 impl Drift {
@@ -338,6 +349,7 @@ impl Drift {
             recent: VecDeque::with_capacity(delta + 1),
             sum: 0.0,
             pairs: 0,
+            coverage: None,
         }
     }
 
@@ -345,8 +357,12 @@ impl Drift {
         if self.recent.len() == self.delta
             && let Some(a) = self.recent.pop_front()
         {
-            self.sum += drift(&a, &f).norm_squared();
+            let d = drift(&a, &f);
+            self.sum += d.norm_squared();
             self.pairs += 1;
+            if let Some((std, coverage)) = &mut self.coverage {
+                coverage.add_position(d, *std);
+            }
         }
         self.recent.push_back(f);
     }
@@ -360,6 +376,11 @@ impl Drift {
             drift(first, last).norm() * self.delta as f64 / frames as f64
         }
     }
+}
+
+/// Frames `interval_s` apart in a horizon of `seconds` (at least one).
+fn frames_in(seconds: f64, interval_s: f64) -> usize {
+    ((seconds / interval_s).round() as usize).max(1)
 }
 
 fn drift(a: &Frame, b: &Frame) -> Vector2<f64> {
@@ -411,9 +432,12 @@ pub struct Scorer {
     vel_window: MeanSquare,
     vel_window_x: MeanSquare,
     vel_window_y: MeanSquare,
-    /// The reported twist standard deviation, and the velocity components within it.
+    /// The reported twist standard deviation, and the window velocity errors against it.
     velocity_std: Option<f64>,
-    within_std: usize,
+    twist: Coverage,
+    /// Drift over each of [`HORIZONS_S`], scored against the integrated twist deviation.
+    horizons: Vec<Drift>,
+    interval_s: f64,
     first: Option<Frame>,
     last: Option<Frame>,
     length: f64,
@@ -449,7 +473,7 @@ impl Scorer {
         gt: GroundTruth,
         keep_frames: bool,
     ) -> Self {
-        let frames_for = |seconds: f64| ((seconds / interval_s).round() as usize).max(1);
+        let frames_for = |seconds: f64| frames_in(seconds, interval_s);
         Scorer {
             gt,
             pending: VecDeque::new(),
@@ -462,7 +486,9 @@ impl Scorer {
             vel_window_x: MeanSquare::default(),
             vel_window_y: MeanSquare::default(),
             velocity_std: None,
-            within_std: 0,
+            twist: Coverage::default(),
+            horizons: Vec::new(),
+            interval_s,
             first: None,
             last: None,
             length: 0.0,
@@ -484,6 +510,16 @@ impl Scorer {
     /// standard deviation the odometry reports for this source.
     pub fn with_velocity_std(mut self, std: Option<f64>) -> Self {
         self.velocity_std = std;
+        let interval_s = self.interval_s;
+        self.horizons = std.map_or(Vec::new(), |std| {
+            HORIZONS_S
+                .iter()
+                .map(|&h| Drift {
+                    coverage: Some((integrated_std(std, interval_s, h), Coverage::default())),
+                    ..Drift::new(frames_in(h, interval_s))
+                })
+                .collect()
+        });
         self
     }
 
@@ -568,6 +604,9 @@ impl Scorer {
         }
         self.rte.push(f);
         self.rte_short.push(f);
+        for h in &mut self.horizons {
+            h.push(f);
+        }
         self.first.get_or_insert(f);
         self.last = Some(f);
         if let Some(kept) = &mut self.kept {
@@ -585,7 +624,7 @@ impl Scorer {
             self.vel_window_x.add(error.x * error.x);
             self.vel_window_y.add(error.y * error.y);
             if let Some(std) = self.velocity_std {
-                self.within_std += error.iter().filter(|c| c.abs() <= std).count();
+                self.twist.add_twist(error, std);
             }
         }
     }
@@ -614,12 +653,14 @@ impl Scorer {
                 vel_window_x: self.vel_window_x.root(),
                 vel_window_y: self.vel_window_y.root(),
                 windows: self.vel_window.n,
-                within_std: match self.velocity_std {
-                    Some(_) if self.vel_window.n > 0 => {
-                        self.within_std as f64 / (2 * self.vel_window.n) as f64
-                    }
-                    _ => f64::NAN,
-                },
+                within_std: self.twist.share(1),
+                twist_coverage: self.twist,
+                position_coverage: std::array::from_fn(|i| {
+                    self.horizons
+                        .get(i)
+                        .and_then(|h| h.coverage)
+                        .map_or_else(Coverage::default, |(_, c)| c)
+                }),
                 length: self.length,
                 gt_length: self.gt_length,
                 frames: n,
@@ -807,15 +848,28 @@ mod tests {
         let m = scorer.finish_dense().unwrap().metrics;
         assert!((m.vel_window_x - 0.5f64.cos()).abs() < 1e-9, "{m:?}");
         assert!((m.vel_window_y - 0.5f64.sin()).abs() < 1e-9, "{m:?}");
-        // Only the y component lies within 0.5 m/s.
+        // Only the y component lies within 0.5 m/s; both within 1 m/s.
         assert_eq!(m.within_std, 0.5);
+        assert_eq!(m.twist_coverage.share(2), 1.0);
         assert!(m.windows > 2000);
+        // Over h seconds the estimate drifts h m along x, against an integrated deviation of
+        // 0.5 sqrt(0.05 h) per axis: y within it, x not; NEES h^2 / (0.0125 h) = 80 h.
+        for (c, h) in m.position_coverage.iter().zip(HORIZONS_S) {
+            assert!(c.errors > 1000, "{h} s: {c:?}");
+            assert_eq!(c.share(1), 0.5);
+            assert!(
+                (c.mean() / (80.0 * h) - 1.0).abs() < 1e-6,
+                "{h} s: {}",
+                c.mean()
+            );
+        }
         let unknown = evaluate(
             &estimates(119.0, 0.0),
             &straight_gt(120.0, 1.0),
             &EvalConfig::default(),
         );
-        assert!(unknown.unwrap().metrics.within_std.is_nan());
+        let unknown = unknown.unwrap().metrics;
+        assert!(unknown.within_std.is_nan() && unknown.position_coverage[0].errors == 0);
     }
 
     #[test]
