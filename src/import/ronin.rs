@@ -28,25 +28,48 @@ struct Info {
     start_calibration: Option<[f64; 4]>,
 }
 
-/// A float64 dataset as rows of `columns` values.
-fn rows(file: &Hdf5File, path: &Path, name: &str, columns: usize) -> Result<Vec<f64>, ImportError> {
-    let err = |m: String| ImportError::format(path, format!("{name}: {m}"));
-    let dataset = file.dataset(name).map_err(|e| err(e.to_string()))?;
-    let shape = dataset.shape().to_vec();
-    let expected = if columns == 1 {
-        shape.len() == 1 || (shape.len() == 2 && shape[1] == 1)
-    } else {
-        shape.len() == 2 && shape[1] == columns as u64
-    };
-    if !expected {
-        return Err(err(format!("shape {shape:?}, expected N x {columns}")));
+/// Deflate, the strongest filter HDF5 files carry, expands data at most about 1032-fold: a
+/// dataset whose shape claims more than that is damaged, and is refused before its buffer is
+/// allocated.
+const MAX_EXPANSION: u64 = 1032;
+
+/// The opened `data.hdf5`, with its size on disk.
+struct Hdf5<'a> {
+    file: Hdf5File,
+    path: &'a Path,
+    bytes: u64,
+}
+
+impl Hdf5<'_> {
+    /// A float64 dataset as rows of `columns` values.
+    fn rows(&self, name: &str, columns: usize) -> Result<Vec<f64>, ImportError> {
+        let err = |m: String| ImportError::format(self.path, format!("{name}: {m}"));
+        let dataset = self.file.dataset(name).map_err(|e| err(e.to_string()))?;
+        let shape = dataset.shape().to_vec();
+        let expected = if columns == 1 {
+            shape.len() == 1 || (shape.len() == 2 && shape[1] == 1)
+        } else {
+            shape.len() == 2 && shape[1] == columns as u64
+        };
+        if !expected {
+            return Err(err(format!("shape {shape:?}, expected N x {columns}")));
+        }
+        let n = shape
+            .iter()
+            .try_fold(1u64, |n, &d| n.checked_mul(d))
+            .filter(|n| n.saturating_mul(8) <= self.bytes.saturating_mul(MAX_EXPANSION))
+            .ok_or_else(|| {
+                err(format!(
+                    "shape {shape:?} is more than a {}-byte file can hold",
+                    self.bytes
+                ))
+            })?;
+        let mut values = vec![0.0; n as usize];
+        dataset
+            .read_into::<f64>(&mut values)
+            .map_err(|e| err(e.to_string()))?;
+        Ok(values)
     }
-    let n = shape.iter().product::<u64>() as usize;
-    let mut values = vec![0.0; n];
-    dataset
-        .read_into::<f64>(&mut values)
-        .map_err(|e| err(e.to_string()))?;
-    Ok(values)
 }
 
 /// A w, x, y, z quaternion; `None` when zero or not finite.
@@ -83,13 +106,22 @@ pub fn read(dir: &Path) -> Result<Recording, ImportError> {
             });
         }
     };
-    let file = Hdf5File::open(&h5).map_err(|e| ImportError::format(&h5, e.to_string()))?;
-    let time = rows(&file, &h5, "synced/time", 1)?;
-    let gyro = rows(&file, &h5, "synced/gyro", 3)?;
-    let acce = rows(&file, &h5, "synced/acce", 3)?;
-    let game_rv = rows(&file, &h5, "synced/game_rv", 4)?;
-    let position = rows(&file, &h5, "pose/tango_pos", 3)?;
-    let tango_ori = rows(&file, &h5, "pose/tango_ori", 4)?;
+    let file = Hdf5 {
+        file: Hdf5File::open(&h5).map_err(|e| ImportError::format(&h5, e.to_string()))?,
+        path: &h5,
+        bytes: std::fs::metadata(&h5)
+            .map_err(|source| ImportError::Io {
+                path: h5.clone(),
+                source,
+            })?
+            .len(),
+    };
+    let time = file.rows("synced/time", 1)?;
+    let gyro = file.rows("synced/gyro", 3)?;
+    let acce = file.rows("synced/acce", 3)?;
+    let game_rv = file.rows("synced/game_rv", 4)?;
+    let position = file.rows("pose/tango_pos", 3)?;
+    let tango_ori = file.rows("pose/tango_ori", 4)?;
     let n = time.len();
     for (name, len) in [
         ("synced/gyro", gyro.len() / 3),
