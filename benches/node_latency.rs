@@ -133,9 +133,10 @@ fn main() {
     let kernel = Runner::from_env().expect("a kernel this CPU has");
     println!(
         "node latency, IMU taken -> odometry published; {} IMU messages ({seconds} s of {BAG}) at \
-         the recorded rate, loopback domain {domain}, {} threads, kernel {}",
+         the recorded rate, loopback domain {domain}, {} cores, node.threads {}, kernel {}",
         messages.len(),
         thread::available_parallelism().map_or(1, |n| n.get()),
+        Params::default().node.threads,
         kernel
     );
     println!("| method | outputs | p50 ms | p99 ms | dropped IMU |");

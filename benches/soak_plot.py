@@ -1,4 +1,6 @@
-"""Plots `benches/soak.py` runs: RSS, latency p50 / p99 and IMU messages lost, per report.
+"""Plots `benches/soak.py` runs: RSS, latency p50 / p99 and IMU messages not yet received, per
+report (published by the player minus received by the node when the report came: lost plus in
+flight; the exact loss, from the node's shutdown totals, is in each column's title).
 
   .venv/bin/python benches/soak_plot.py runs/soak-200.json runs/soak-1000.json --out docs/soak.svg
 """
@@ -15,13 +17,10 @@ import matplotlib.pyplot as plt
 
 def per_period(run):
     """Minutes since the stream began and what each report measured over its period."""
-    rows, before = [], None
-    for r in run["reports"]:
-        if before is not None:
-            lost = (r["published"] - before["published"]) - (r["received"] - before["received"])
-            rows.append((r["t_s"] / 60, r["rss_kb"] / 1024, r["p50_ms"], r["p99_ms"], lost))
-        before = r
-    return rows
+    return [
+        (r["t_s"] / 60, r["rss_kb"] / 1024, r["p50_ms"], r["p99_ms"], r["published"] - r["received"])
+        for r in run["reports"]
+    ]
 
 
 def main():
@@ -38,6 +37,8 @@ def main():
         top.set_title(
             f"{run['method']}, {run['rate_hz']:.0f} Hz, {run['seconds'] / 60:.0f} min"
             + (f", {run['busy']} core(s) busy" if run["busy"] else "")
+            + f"\n{run['published']} published, {run['lost']} lost",
+            fontsize=10,
         )
         top.plot(t, [r[1] for r in rows], "k.-")
         top.set_ylabel("RSS (MiB)")
@@ -49,9 +50,9 @@ def main():
         mid.set_ylim(0, max(55, max(r[3] for r in rows) * 1.1))
         mid.legend(loc="lower right", fontsize=8)
         low.bar(t, [r[4] for r in rows], width=0.6 * run["period_s"] / 60, color="C3")
-        low.set_ylabel("IMU lost (published - received)")
+        low.set_ylabel("published - received")
         low.set_xlabel("minutes since the stream began")
-        low.set_ylim(min(-1, *(r[4] for r in rows)), max(1, *(r[4] for r in rows)) + 1)
+        low.set_ylim(0, max(2, *(r[4] for r in rows)) * 1.2)
     fig.tight_layout()
     fig.savefig(args.out)
     print(f"wrote {args.out}")

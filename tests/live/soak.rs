@@ -42,7 +42,18 @@ pub fn logged(log: &str, key: &str) -> u64 {
         .unwrap_or_else(|| panic!("no count before {key} in {line}"))
 }
 
+/// The names of a process's threads.
+fn thread_names(pid: u32) -> Vec<String> {
+    std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
+        .map(|n| n.trim().to_string())
+        .collect()
+}
+
 struct Soak {
+    /// The node's threads that run its network: rayon's pool and the product helpers.
+    inference_threads: Vec<String>,
     published: u64,
     received: u64,
     accepted: u64,
@@ -76,9 +87,14 @@ fn soak(domain: u16, rate: f64, log_path: &Path) -> Soak {
     });
     thread::sleep(Duration::from_millis(1500));
     let rss_end_kb = rss_kb(node.id());
+    let inference_threads = thread_names(node.id())
+        .into_iter()
+        .filter(|n| n.starts_with("inference-") || n.starts_with("product-"))
+        .collect();
     let log = stop_node(node, log_path);
     player.leave();
     Soak {
+        inference_threads,
         published: messages.len() as u64,
         received: logged(&log, "IMU messages"),
         accepted: logged(&log, "accepted"),
@@ -109,6 +125,8 @@ fn node_memory_stays_flat_and_it_takes_every_sample_at_200_hz_and_1_khz() {
             s.rss_start_kb,
             s.rss_end_kb
         );
+        // node.threads: 1, so a busy core elsewhere cannot hold a window up (docs/node.md).
+        assert_eq!(s.inference_threads, ["inference-0"], "{}", s.log);
         // What DDS delivered, the pipeline took: nothing dropped by the node.
         assert_eq!(s.accepted, s.received, "{}", s.log);
         assert_eq!(s.dropped, 0, "{}", s.log);
