@@ -214,8 +214,7 @@ pub struct Pooled {
     pub std_x: f64,
     pub std_y: f64,
     pub windows: usize,
-    /// Share of components within the reported twist deviation (NaN if not reported).
-    pub within_std: f64,
+    /// The window errors against the reported twist deviation (empty if not reported).
     pub twist: Coverage,
     /// The drift over each of [`HORIZONS_S`] against the integrated twist deviation.
     pub position: [Coverage; HORIZONS_S.len()],
@@ -258,7 +257,6 @@ pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
             std_x: (sx / n_f).sqrt(),
             std_y: (sy / n_f).sqrt(),
             windows: n,
-            within_std: twist.share(1),
             twist,
             position,
         }
@@ -289,7 +287,7 @@ fn calibration(rows: &[Row]) -> String {
                 p.rmse,
                 p.std_x,
                 p.std_y,
-                p.within_std * 100.0,
+                p.twist.share(1) * 100.0,
                 p.twist.share(2) * 100.0,
                 p.twist.share(3) * 100.0,
                 p.twist.mean(),
@@ -322,7 +320,7 @@ pub fn velocity_errors(rows: &[Row], command: &str) -> Value {
                     "std_x": p.std_x,
                     "std_y": p.std_y,
                     "windows": p.windows,
-                    "within_std_when_measured": number(p.within_std),
+                    "within_std_when_measured": number(p.twist.share(1)),
                 }),
             );
         }
@@ -566,7 +564,7 @@ pub fn json(rows: &[Row], config: &EvalConfig, variants: &[Variant]) -> Value {
                 o.insert(
                     "velocity_error".into(),
                     json!({"rmse": p.rmse, "std_x": p.std_x, "std_y": p.std_y,
-                           "windows": p.windows, "within_std": number(p.within_std),
+                           "windows": p.windows, "within_std": number(p.twist.share(1)),
                            "within_2_std": number(p.twist.share(2)),
                            "within_3_std": number(p.twist.share(3)),
                            "nll": number(p.twist.mean())}),
@@ -704,7 +702,7 @@ mod tests {
         let rows = [scored("a", twist), scored("b", other)];
         let p = pooled(&rows, "pdr").unwrap();
         assert_eq!(
-            (p.within_std, p.twist.share(2), p.twist.share(3)),
+            (p.twist.share(1), p.twist.share(2), p.twist.share(3)),
             (0.5, 0.75, 1.0)
         );
         assert_eq!((p.position[0].errors, p.position[0].mean()), (2, 1.0));
