@@ -132,9 +132,8 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     };
     let whole = evaluate(estimates, &gt, &EvalConfig::default()).unwrap();
     // The replay also checks the twist deviation zero reports; the rest is the same scoring.
-    assert!((0.0..=1.0).contains(&e.metrics.within_std));
+    assert!((0.0..=1.0).contains(&e.metrics.within_std()));
     let untold = Metrics {
-        within_std: f64::NAN,
         twist_coverage: Default::default(),
         position_coverage: Default::default(),
         ..e.metrics

@@ -528,7 +528,7 @@ pub fn json(rows: &[Row], config: &EvalConfig, variants: &[Variant]) -> Value {
                     o.insert("vel_window_x".into(), number(m.vel_window_x));
                     o.insert("vel_window_y".into(), number(m.vel_window_y));
                     o.insert("windows".into(), json!(m.windows));
-                    o.insert("within_std".into(), number(m.within_std));
+                    o.insert("within_std".into(), number(m.within_std()));
                     (m.length, m.gt_length, m.duration)
                 }
                 Score::Waypoints(m) => {
@@ -620,7 +620,6 @@ mod tests {
                 vel_window_x: 0.2,
                 vel_window_y: 0.15,
                 windows: 4,
-                within_std: 0.5,
                 twist_coverage: Default::default(),
                 position_coverage: Default::default(),
                 length: 3.0,

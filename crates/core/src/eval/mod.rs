@@ -235,10 +235,6 @@ pub struct Metrics {
     pub vel_window_y: f64,
     /// Windows with ground truth at both ends (the velocity terms).
     pub windows: usize,
-    /// Share of those windows' velocity components (x and y) whose error lies within the twist
-    /// standard deviation the odometry reports (about 68 % for a calibrated Gaussian; `NaN`
-    /// when the scorer was not told it).
-    pub within_std: f64,
     /// The window velocity errors against the reported twist deviation (empty when the scorer
     /// was not told it).
     pub twist_coverage: Coverage,
@@ -253,6 +249,15 @@ pub struct Metrics {
     pub frames: usize,
     /// Seconds from the first to the last scored frame.
     pub duration: f64,
+}
+
+impl Metrics {
+    /// Share of the windows' velocity components (x and y) whose error lies within the twist
+    /// standard deviation the odometry reports (about 68 % for a calibrated Gaussian; `NaN`
+    /// when the scorer was not told it).
+    pub fn within_std(&self) -> f64 {
+        self.twist_coverage.share(1)
+    }
 }
 
 /// One scored frame: aligned estimate beside ground truth (what the TUM export writes).
@@ -653,7 +658,6 @@ impl Scorer {
                 vel_window_x: self.vel_window_x.root(),
                 vel_window_y: self.vel_window_y.root(),
                 windows: self.vel_window.n,
-                within_std: self.twist.share(1),
                 twist_coverage: self.twist,
                 position_coverage: std::array::from_fn(|i| {
                     self.horizons
@@ -849,7 +853,7 @@ mod tests {
         assert!((m.vel_window_x - 0.5f64.cos()).abs() < 1e-9, "{m:?}");
         assert!((m.vel_window_y - 0.5f64.sin()).abs() < 1e-9, "{m:?}");
         // Only the y component lies within 0.5 m/s; both within 1 m/s.
-        assert_eq!(m.within_std, 0.5);
+        assert_eq!(m.within_std(), 0.5);
         assert_eq!(m.twist_coverage.share(2), 1.0);
         assert!(m.windows > 2000);
         // Over h seconds the estimate drifts h m along x, against an integrated deviation of
@@ -869,7 +873,7 @@ mod tests {
             &EvalConfig::default(),
         );
         let unknown = unknown.unwrap().metrics;
-        assert!(unknown.within_std.is_nan() && unknown.position_coverage[0].errors == 0);
+        assert!(unknown.within_std().is_nan() && unknown.position_coverage[0].errors == 0);
     }
 
     #[test]
