@@ -31,10 +31,12 @@ inertial_odometry:
       base_frame: base_link
       path_max_poses: 1000
       path_publish_period: 1.0  # s of stream time
-      velocity_std: 0.0   # m/s per component (twist covariance); 0: the source's measured error
+      # m/s per component of one window's error; 0: the source's measured error and drift
+      # model (docs/node.md, Odometry covariance); > 0: this, with the messages taken as
+      # independent
+      velocity_std: 0.0
       publish_tf: false   # odom -> base_link on /tf (robot_localization usually publishes it)
-      position_variance_per_metre: 0.05  # m^2 per m travelled (pose covariance)
-      orientation_variance: [0.01, 0.01, 0.1]  # rad^2 roll, pitch, yaw
+      orientation_variance: [0.01, 0.01, 0.0]  # rad^2 roll, pitch, yaw at start (yaw then grows)
     weights:
       # Relative paths: under the working directory, $INERTIAL_ODOMETRY_HOME, PREFIX/share/inertial_odometry
       # beside an installed PREFIX/bin, or the source tree built from; the first that has the file.

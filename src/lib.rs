@@ -19,7 +19,7 @@ pub mod sources;
 // crate of the workspace holds them.
 pub use inertial_odometry_core::{
     ahrs, align, bag, eval, imu, integrate, msgs, output, pdr, perturb, pipeline, replay, report,
-    resample, rng, sim, velocity,
+    resample, rng, sim, uncertainty, velocity,
 };
 pub use inertial_odometry_nets as nets;
 pub use inertial_odometry_nets::{dataset, train};

@@ -269,12 +269,8 @@ impl Params {
         if self.inference.yaw_ensemble == 0 {
             return Err("inference.yaw_ensemble must be >= 1".into());
         }
-        if !(self.output.velocity_std >= 0.0 && self.output.position_variance_per_metre >= 0.0) {
-            return Err(
-                "output.velocity_std and output.position_variance_per_metre must be >= 0 \
-                        (velocity_std 0: the source's measured error)"
-                    .into(),
-            );
+        if self.output.velocity_std.is_nan() || self.output.velocity_std < 0.0 {
+            return Err("output.velocity_std must be >= 0 (0: the source's measured error)".into());
         }
         Ok(())
     }

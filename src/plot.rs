@@ -1,13 +1,14 @@
 //! Pictures of an evaluation (`eval --plot DIR`), as SVG: per bag, each method's aligned
 //! trajectory over the ground truth (the paper's Fig. 2), and box plots of ATE and RTE per method
 //! over all bags (Fig. 3). Bags with waypoint ground truth show the fixes, their waypoint ATE
-//! and their leg error.
+//! and their leg error. And how well the error model covers the drift (`calibration.svg`).
 
 use std::path::{Path, PathBuf};
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use crate::eval::calibration::HORIZONS_S;
 use crate::eval::{Frame, Score};
 use crate::report::{self, Row};
 
@@ -221,5 +222,80 @@ pub fn box_plots(rows: &[Row], path: &Path) -> Result<(), PlotError> {
         Score::Waypoints(m) => m.leg_error,
     };
     box_panel(&panels[1], rows, &methods, "RTE / leg error", rte, path)?;
+    root.present().map_err(|e| err(&e))
+}
+
+/// `calibration.svg`: per kind of ground truth, each method's share of drift components within
+/// its modelled deviation over each horizon, against the 68 % a calibrated covariance gives.
+pub fn calibration(rows: &[Row], path: &Path) -> Result<(), PlotError> {
+    let err = plot_error(path);
+    let root = SVGBackend::new(path, (1200, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let panels = root.split_evenly((1, 2));
+    let dense = |s: &Score| s.dense().is_some();
+    let kinds = [("dense ground truth", true), ("waypoint fixes", false)];
+    let (first, last) = (HORIZONS_S[0], HORIZONS_S[HORIZONS_S.len() - 1]);
+    for (area, (title, is_dense)) in panels.iter().zip(kinds) {
+        let kind: Vec<Row> = rows
+            .iter()
+            .filter(|r| dense(&r.metrics) == is_dense)
+            .cloned()
+            .collect();
+        let mut chart = ChartBuilder::on(area)
+            .caption(
+                format!("position within 1 std, {title}"),
+                ("sans-serif", 20),
+            )
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(first * 0.8..last * 1.05, 0f64..100f64)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("horizon (s)")
+            .y_desc("within 1 std (%)")
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(LineSeries::new(
+                [(first * 0.8, 68.27), (last * 1.05, 68.27)],
+                BLACK.stroke_width(1),
+            ))
+            .map_err(|e| err(&e))?
+            .label("68 %: calibrated")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
+        for (i, method) in report::methods(&kind).into_iter().enumerate() {
+            let Some(coverage) = report::pooled_position(&kind, method) else {
+                continue;
+            };
+            let points: Vec<(f64, f64)> = HORIZONS_S
+                .iter()
+                .zip(&coverage)
+                .filter(|(_, c)| c.errors > 0)
+                .map(|(&h, c)| (h, c.share(1) * 100.0))
+                .collect();
+            let style = colour(i).stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(points.clone(), style))
+                .map_err(|e| err(&e))?
+                .label(method)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], style));
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .map(|&p| Circle::new(p, 4, colour(i).filled())),
+                )
+                .map_err(|e| err(&e))?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(RGBColor(200, 200, 200))
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
     root.present().map_err(|e| err(&e))
 }

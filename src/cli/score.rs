@@ -1,5 +1,6 @@
 //! `replay` and `eval`: bags through the pipeline, scored against their ground truth.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -12,13 +13,13 @@ use super::{
     CliError, Engine, continue_unless, create_dir, on_interrupt, resolve_params, styled, write_file,
 };
 use crate::bag::{Bag, Topics, find_bags};
-use crate::eval::{EvalConfig, GroundTruthKind, tum};
+use crate::eval::{EvalConfig, GroundTruthKind, Score, tum};
 use crate::nets::weights::{Architecture, load_info};
 use crate::params::Params;
 use crate::perturb::Perturbation;
 use crate::plot;
 use crate::replay::{OutputOptions, ReplayResult, Scoring, replay};
-use crate::report::{self, Row, Variant};
+use crate::report::{self, MethodPairs, Row, Variant};
 use crate::ros_args::RosArgs;
 use crate::sources::WeightsPaths;
 use crate::velocity::{Method, MethodSpec};
@@ -120,7 +121,8 @@ fn params(common: &Common, ros: &RosArgs) -> Result<Params, CliError> {
     Ok(params)
 }
 
-/// Frames are kept only for the TUM files and plots that need them.
+/// Frames are kept only for the TUM files and plots that need them (and, with them, the drift
+/// pairs `eval --velocity-error` fits).
 fn scoring(common: &Common) -> Result<Scoring, CliError> {
     if !(common.rte_horizon.is_finite() && common.rte_horizon > 0.0) {
         return Err(CliError::Usage("--rte-horizon must be > 0".into()));
@@ -170,7 +172,12 @@ fn parse_methods(list: &str) -> Result<Vec<MethodSpec>, CliError> {
 }
 
 /// A replay's scores as rows; writes TUM files and the trajectory plot when asked.
-fn score(result: ReplayResult, common: &Common) -> Result<Vec<Row>, CliError> {
+/// The drift pairs kept go into `pairs`, by method.
+fn score(
+    result: ReplayResult,
+    common: &Common,
+    pairs: &mut BTreeMap<String, MethodPairs>,
+) -> Result<Vec<Row>, CliError> {
     let mut rows = Vec::new();
     let mut runs = Vec::new();
     let bag = bag_label(&result);
@@ -191,6 +198,11 @@ fn score(result: ReplayResult, common: &Common) -> Result<Vec<Row>, CliError> {
                 &tum(&e.frames, false),
             )?;
             write_file(&dir.join(format!("{bag}.gt.tum")), &tum(&e.frames, true))?;
+        }
+        let kept = pairs.entry(method.clone()).or_default();
+        match e.score {
+            Score::Dense(_) => kept.dense.extend(e.pairs),
+            Score::Waypoints(_) => kept.waypoints.extend(e.pairs),
         }
         rows.push(Row {
             bag: result.bag.clone(),
@@ -248,6 +260,7 @@ fn emit(
     if let Some(dir) = &common.plot {
         create_dir(dir)?;
         plot::box_plots(rows, &dir.join("boxplots.svg"))?;
+        plot::calibration(rows, &dir.join("calibration.svg"))?;
         eprintln!("wrote plots into {}", dir.display());
     }
     Ok(())
@@ -285,7 +298,7 @@ pub fn run_replay(args: &ReplayArgs, ros: &RosArgs) -> Result<(), CliError> {
     bar.finish_and_clear();
     log_replay(&result, &args.common.gt_topic);
     let (interrupted, stopped) = (result.interrupted, result.stopped.take());
-    let rows = score(result, &args.common)?;
+    let rows = score(result, &args.common, &mut BTreeMap::new())?;
     if !rows.is_empty() {
         emit(&rows, &scoring.config, &args.common, &[])?;
         if let Some(path) = &args.common.json {
@@ -341,7 +354,8 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
     let params = params(&args.common, ros)?;
     let methods = parse_methods(&args.method)?;
     let variants = variants(&methods, &params.weights)?;
-    let scoring = scoring(&args.common)?;
+    let mut scoring = scoring(&args.common)?;
+    scoring.keep_frames |= args.velocity_error.is_some();
     let bags = find_bags(&args.dir)?;
     if bags.is_empty() {
         return Err(CliError::NoBags(args.dir.clone()));
@@ -357,7 +371,11 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         })
         .collect();
     let results = replay_all(&jobs, &params, &methods, &topics, &scoring, &interrupt);
-    let (rows, incomplete) = scored_rows(results, &topics, &args.common)?;
+    let Replayed {
+        rows,
+        incomplete,
+        pairs,
+    } = scored_rows(results, &topics, &args.common)?;
     // The tables, plots and velocity errors are of the bags as recorded; the perturbed runs
     // have their own table, and the JSON has every row.
     let recorded: Vec<Row> = rows
@@ -373,7 +391,7 @@ pub fn run_eval(args: &EvalArgs, ros: &RosArgs) -> Result<(), CliError> {
         write_json(&rows, &scoring.config, &variants, path)?;
     }
     if let Some(path) = &args.velocity_error {
-        write_velocity_errors(&recorded, path)?;
+        write_velocity_errors(&recorded, &pairs, path)?;
     }
     if interrupt.load(Ordering::Relaxed) {
         return Err(CliError::Interrupted);
@@ -431,13 +449,21 @@ fn replay_all(
 
 /// The replays' rows, each bag's summary logged, and how many bags could not be read to the
 /// end. A bag without ground truth is an error: eval scores, it does not only replay.
+/// The replays' rows, how many stopped early, and the drift pairs kept, by method.
+struct Replayed {
+    rows: Vec<Row>,
+    incomplete: usize,
+    pairs: BTreeMap<String, MethodPairs>,
+}
+
 fn scored_rows(
     results: Vec<Option<Result<ReplayResult, CliError>>>,
     topics: &Topics,
     common: &Common,
-) -> Result<(Vec<Row>, usize), CliError> {
+) -> Result<Replayed, CliError> {
     let mut rows = Vec::new();
     let mut incomplete = 0;
+    let mut pairs = BTreeMap::new();
     for r in results.into_iter().flatten() {
         let r = r?;
         eprintln!("{}", summary_line(&r));
@@ -451,9 +477,13 @@ fn scored_rows(
                 r.bag, topics.ground_truth
             )));
         }
-        rows.extend(score(r, common)?);
+        rows.extend(score(r, common, &mut pairs)?);
     }
-    Ok((rows, incomplete))
+    Ok(Replayed {
+        rows,
+        incomplete,
+        pairs,
+    })
 }
 
 /// `--json`: every row and each method's summary.
@@ -470,11 +500,14 @@ fn write_json(
     Ok(())
 }
 
-/// `--velocity-error`: each method's pooled window velocity error, with the command that
-/// measured it.
-fn write_velocity_errors(rows: &[Row], path: &std::path::Path) -> Result<(), CliError> {
+/// `--velocity-error`: each method's measured error, with the command that measured it.
+fn write_velocity_errors(
+    rows: &[Row],
+    pairs: &BTreeMap<String, MethodPairs>,
+    path: &std::path::Path,
+) -> Result<(), CliError> {
     let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
-    let value = report::velocity_errors(rows, &format!("inertial_odometry {command}"));
+    let value = report::velocity_errors(rows, pairs, &format!("inertial_odometry {command}"));
     let text = serde_json::to_string_pretty(&value).unwrap_or_else(|_| "{}".into());
     write_file(path, &format!("{text}\n"))?;
     eprintln!("wrote {}", path.display());

@@ -27,10 +27,11 @@ use smol::stream::StreamExt;
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
-use crate::output::{NoMeasuredError, Outputs};
+use crate::output::Outputs;
 use crate::params::{DEFAULT_NODE_NAME, Params};
 use crate::pipeline::{Counters, Estimate, Outcome, Pipeline};
 use crate::ros_args::RosArgs;
+use crate::uncertainty::{ErrorModel, NoMeasuredError};
 use diagnostics::{Diagnostics, Thresholds, Totals};
 use environment::{DiscoveryRange, Environment, EnvironmentError};
 use latency::Latency;
@@ -186,7 +187,12 @@ pub fn run(
     // Before the weights load: compiling them uses the pool too, and fixes its size.
     size_threads(params.node.threads);
     let source = params.source(&params.method.into())?;
-    let outputs = Outputs::new(&params.output, source.measured_rmse())?;
+    let model = ErrorModel::of(
+        source.as_ref(),
+        &params.output,
+        params.pipeline.interval_s(),
+    )?;
+    let outputs = Outputs::new(&params.output, model);
     let pipeline = Pipeline::new(&params.pipeline, source);
     let names = Names::new(ros);
     let mut node = join(params, &names, &env)?;
@@ -196,7 +202,8 @@ pub fn run(
     let spinner = node.spinner()?;
     let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
     info!(
-        "{} on domain {} ({:?}, {}): {} ({}) -> {}, {}; method {}{}, twist std {:.3} m/s",
+        "{} on domain {} ({:?}, {}): {} ({}) -> {}, {}; method {}{}, twist std {:.3} m/s, \
+         position drift {:.4} m^2/s + {:.4} s * speed^2",
         node.fully_qualified_name(),
         env.domain_id,
         env.range,
@@ -215,7 +222,9 @@ pub fn run(
             .weights
             .of(&params.method.into())
             .map_or(String::new(), |w| format!(" ({})", w.display())),
-        outputs.velocity_std()
+        outputs.model().twist_std,
+        outputs.model().drift.rate,
+        outputs.model().drift.speed,
     );
     let warning_period = Duration::from_secs_f64(params.node.no_imu_warning_period);
     let diagnostics = Diagnostics::new(
@@ -224,9 +233,7 @@ pub fn run(
         Thresholds {
             min_rate_hz: params.node.min_input_rate,
             // One output period: a node slower than that falls behind its input.
-            max_latency: Duration::from_secs_f64(
-                params.pipeline.stride as f64 / params.pipeline.rate_hz,
-            ),
+            max_latency: Duration::from_secs_f64(params.pipeline.interval_s()),
             silence: warning_period,
         },
         Duration::from_secs_f64(params.node.diagnostics_period),

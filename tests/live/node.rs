@@ -142,8 +142,22 @@ fn rclpy_peer_receives_what_replay_writes() {
             let g = got["pose"][axis].as_f64().unwrap();
             assert!((g - w).abs() < 1e-6, "{axis}: {g} vs {w}");
         }
-        let cov = got["twist_cov"].as_array().unwrap();
-        assert!(cov[0].as_f64().unwrap() > 0.0 && cov[7].as_f64().unwrap() > 0.0);
+        // The covariances too: the node and replay publish through the same error model.
+        for (field, want) in [
+            ("twist_cov", &want.twist.covariance),
+            ("pose_cov", &want.pose.covariance),
+        ] {
+            let cov = got[field].as_array().unwrap();
+            for i in [0, 7, 14, 35] {
+                let g = cov[i].as_f64().unwrap();
+                assert!(
+                    (g - want[i]).abs() <= 1e-9 * want[i].abs(),
+                    "{field}[{i}]: {g} vs {}",
+                    want[i]
+                );
+            }
+        }
+        assert!(got["twist_cov"][0].as_f64().unwrap() > 0.0);
     }
     let stamps: Vec<i64> = odom.iter().map(|o| o["stamp"].as_i64().unwrap()).collect();
     assert!(stamps.windows(2).all(|w| w[1] > w[0]), "stamps increase");

@@ -200,6 +200,16 @@ fn shipped_weights_load_and_run() {
             .velocity_error
             .expect("measured velocity error");
         assert!(error.rmse > 0.0 && error.std_x > 0.0 && error.std_y > 0.0);
+        // The weights' own window error, with the drift measured for them in
+        // models/velocity-error.json.
+        let measured = source.measured_error().expect("a measured error");
+        assert_eq!(measured.rmse, error.rmse, "{name}");
+        assert_eq!(
+            measured.drift,
+            inertial_odometry::velocity::measured(method).and_then(|e| e.drift),
+            "{name}"
+        );
+        assert!(measured.drift.is_some(), "{name}");
         let v = source.velocity(&Window { samples: &samples });
         assert!(
             v.x.is_finite() && v.y.is_finite() && v.norm() < 10.0,

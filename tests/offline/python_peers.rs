@@ -108,3 +108,59 @@ fn replay_output_opens_in_rosbags_mcap_ros2_and_evo() {
         .unwrap();
     assert_eq!(seen["evo_traj"]["poses"], serde_json::json!([odom, gt]));
 }
+
+/// The fusion check (scripts/fusion_check.py, filterpy's EKF) on the ILC val walks of floor F3:
+/// fusing one fix every 30 s with the published twist covariance, the held-back fixes are closer
+/// than with the constant covariance published before the error model, and their NEES lies
+/// within half to twice the 2 a calibrated filter gives (measured: 2.35 against 7.80 for the
+/// constant; 3.04 against 3.12 m).
+#[test]
+#[ignore = "full tier: the Python peers (.venv) and ../shared/data"]
+fn an_ekf_fusing_the_twist_with_sparse_fixes_trusts_the_published_covariance() {
+    let ilc = common::tyrex().join("../ilc/val");
+    let dir = tempfile::tempdir().unwrap();
+    let mut bags = Vec::new();
+    for entry in std::fs::read_dir(&ilc).unwrap() {
+        let bag = entry.unwrap().path();
+        let name = bag.file_name().unwrap().to_str().unwrap().to_string();
+        if !name.starts_with("site2_F3_") {
+            continue;
+        }
+        let out = dir.path().join(&name);
+        common::run_ok(&[
+            "replay",
+            bag.to_str().unwrap(),
+            "--method",
+            "ronin-resnet",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        bags.push(out.to_str().unwrap().to_string());
+    }
+    assert_eq!(bags.len(), 19);
+    let json = dir.path().join("fusion.json");
+    // The constant: ronin-resnet's window error s, the twist deviation it published before.
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/fusion_check.py");
+    let mut args = vec![
+        script.to_str().unwrap().to_string(),
+        "--constant-std".into(),
+        "0.462".into(),
+        "--json".into(),
+        json.to_str().unwrap().into(),
+    ];
+    args.extend(bags);
+    let out = Command::new(common::python()).args(&args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j = common::read_json(&json);
+    let (published, constant) = (&j["published"], &j["constant"]);
+    assert!(published["fixes"].as_u64().unwrap() > 40, "{j}");
+    let error = |c: &serde_json::Value| c["mean_error_m"].as_f64().unwrap();
+    assert!(error(published) < error(constant), "{j}");
+    let nees = published["mean_nees"].as_f64().unwrap();
+    assert!((1.0..=4.0).contains(&nees), "{j}");
+    assert!(constant["mean_nees"].as_f64().unwrap() > 4.0, "{j}");
+}

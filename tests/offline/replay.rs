@@ -83,12 +83,20 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
             (o.pose.pose.position.x, o.pose.pose.position.y),
             (e.position.x, e.position.y)
         );
-        assert!(o.twist.covariance[0] > 0.0 && o.pose.covariance[0] > 0.0);
+        assert!(o.twist.covariance[0] > 0.0 && o.twist.covariance[35] > 0.0);
         // The twist is the world velocity seen from the body: same speed.
         let t = o.twist.twist.linear;
         let body_speed = (t.x * t.x + t.y * t.y + t.z * t.z).sqrt();
         assert!((body_speed - e.velocity.norm()).abs() < 1e-9);
     }
+    // The pose variance is the drift integrated since the start: 0 there, then growing.
+    assert_eq!(odoms[0].pose.covariance[0], 0.0);
+    assert!(
+        odoms
+            .windows(2)
+            .all(|w| w[1].pose.covariance[0] >= w[0].pose.covariance[0])
+    );
+    assert!(odoms.last().unwrap().pose.covariance[35] > 0.0);
     let path = last_path.unwrap();
     let last = path.poses.last().unwrap();
     let odom = odoms.last().unwrap();
@@ -129,6 +137,7 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     let e = Evaluation {
         metrics: scored.score.dense().expect("a mocap track is dense"),
         frames: scored.frames,
+        pairs: scored.pairs,
     };
     let whole = evaluate(estimates, &gt, &EvalConfig::default()).unwrap();
     // The replay also checks the twist deviation zero reports; the rest is the same scoring.
@@ -140,6 +149,8 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     };
     assert_eq!(format!("{untold:?}"), format!("{:?}", whole.metrics));
     assert_eq!(e.frames, whole.frames);
+    assert_eq!(e.pairs, whole.pairs);
+    assert!(!e.pairs.is_empty());
     // Scored from the end of the settling time on.
     let settled = estimates[0].span_first_ns + EvalConfig::default().settle_ns();
     let mut sum = 0.0;

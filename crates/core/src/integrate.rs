@@ -7,6 +7,28 @@ pub struct Integrator {
     position: Vector2<f64>,
     last_ns: Option<i64>,
     distance: f64,
+    travel: Travel,
+}
+
+/// How much motion has been integrated: what the position error grows with
+/// ([`crate::uncertainty::ErrorModel::position_variance`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Travel {
+    /// Seconds integrated.
+    pub seconds: f64,
+    /// The integral of the squared speed over them, m^2/s.
+    pub speed_sq: f64,
+}
+
+impl std::ops::Sub for Travel {
+    type Output = Travel;
+
+    fn sub(self, earlier: Travel) -> Travel {
+        Travel {
+            seconds: self.seconds - earlier.seconds,
+            speed_sq: self.speed_sq - earlier.speed_sq,
+        }
+    }
 }
 
 impl Integrator {
@@ -14,9 +36,12 @@ impl Integrator {
     /// (and the first after [`hold`](Self::hold)) keeps the position: odometry never jumps.
     pub fn step(&mut self, stamp_ns: i64, v: Vector2<f64>) -> Vector2<f64> {
         if let Some(last) = self.last_ns {
-            let d = v * ((stamp_ns - last) as f64 * 1e-9);
+            let dt = (stamp_ns - last) as f64 * 1e-9;
+            let d = v * dt;
             self.position += d;
             self.distance += d.norm();
+            self.travel.seconds += dt;
+            self.travel.speed_sq += v.norm_squared() * dt;
         }
         self.last_ns = Some(stamp_ns);
         self.position
@@ -27,9 +52,13 @@ impl Integrator {
         self.last_ns = None;
     }
 
-    /// Path length travelled so far, m (pose uncertainty grows with it).
+    /// Path length travelled so far, m.
     pub fn distance(&self) -> f64 {
         self.distance
+    }
+
+    pub fn travel(&self) -> Travel {
+        self.travel
     }
 }
 
@@ -48,5 +77,8 @@ mod tests {
         let p = i.step(5_100_000_000, v);
         assert!((p - Vector2::new(0.15, -0.3)).norm() < 1e-12);
         assert!((i.distance() - 0.15 * 5f64.sqrt()).abs() < 1e-12);
+        // Two steps of 50 and 100 ms at |v|^2 = 5; the hole is not counted.
+        let t = i.travel();
+        assert!((t.seconds - 0.15).abs() < 1e-12 && (t.speed_sq - 0.75).abs() < 1e-12);
     }
 }

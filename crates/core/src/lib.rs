@@ -22,4 +22,5 @@ pub mod report;
 pub mod resample;
 pub mod rng;
 pub mod sim;
+pub mod uncertainty;
 pub mod velocity;

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::msgs;
 use crate::pipeline::Estimate;
+use crate::uncertainty::ErrorModel;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -22,12 +23,11 @@ pub struct OutputConfig {
     pub path_max_poses: usize,
     /// Seconds of stream time between two published paths.
     pub path_publish_period: f64,
-    /// Standard deviation of each velocity component, m/s. 0 takes the velocity source's own
-    /// measured error (a network's is in its weights' `.json`).
+    /// Standard deviation of one window's velocity error per component, m/s. 0 takes the
+    /// velocity source's own measured error (a network's is in its weights' `.json`).
     pub velocity_std: f64,
-    /// Horizontal position variance added per metre travelled, m^2/m.
-    pub position_variance_per_metre: f64,
-    /// Orientation variance (roll, pitch, yaw), rad^2, as the game rotation vector is trusted.
+    /// Orientation variance at start-up (roll, pitch, yaw), rad^2, as the game rotation vector
+    /// is trusted; the yaw's grows by the measured yaw drift from there.
     pub orientation_variance: [f64; 3],
     /// Also broadcast odom -> base_link on `/tf` (off: robot_localization publishes it).
     pub publish_tf: bool,
@@ -41,8 +41,7 @@ impl Default for OutputConfig {
             path_max_poses: 1000,
             path_publish_period: 1.0,
             velocity_std: 0.0,
-            position_variance_per_metre: 0.05,
-            orientation_variance: [0.01, 0.01, 0.1],
+            orientation_variance: [0.01, 0.01, 0.0],
             publish_tf: false,
         }
     }
@@ -70,36 +69,16 @@ fn pose(e: &Estimate) -> msgs::Pose {
     }
 }
 
-/// The twist's standard deviation per component: `velocity_std`, or the source's measured
-/// velocity RMSE spread over the two horizontal components. The same variance on every axis
-/// keeps it unchanged by the rotation into the body frame (vertical velocity is taken as zero,
-/// which holds for walking about as well as the horizontal estimate does).
-pub fn velocity_std(
-    config: &OutputConfig,
-    measured_rmse: Option<f64>,
-) -> Result<f64, NoMeasuredError> {
-    if config.velocity_std > 0.0 {
-        return Ok(config.velocity_std);
-    }
-    match measured_rmse {
-        Some(rmse) if rmse > 0.0 => Ok(rmse * std::f64::consts::FRAC_1_SQRT_2),
-        _ => Err(NoMeasuredError),
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error(
-    "output.velocity_std is 0 (use the measured error) but the velocity source carries no \
-     measured error: set output.velocity_std"
-)]
-pub struct NoMeasuredError;
-
-/// `velocity_std` is the resolved one (see [`velocity_std`]).
-pub fn odometry(e: &Estimate, config: &OutputConfig, velocity_std: f64) -> msgs::Odometry {
+/// The covariances come from `model` ([`ErrorModel`]) and the motion integrated so far. The
+/// linear and angular twist have the same variance on every axis, which the rotation into the
+/// body frame leaves as it is.
+pub fn odometry(e: &Estimate, config: &OutputConfig, model: &ErrorModel) -> msgs::Odometry {
     let v_body = e.orientation.inverse() * Vector3::new(e.velocity.x, e.velocity.y, 0.0);
-    let position_var = 1e-6 + config.position_variance_per_metre * e.distance;
+    let position_var = model.drift.variance(e.travel);
     let [roll, pitch, yaw] = config.orientation_variance;
-    let v_var = velocity_std * velocity_std;
+    let v_var = model.message_twist_variance(e.velocity.norm());
+    let w_var = model.message_angular_variance().unwrap_or(UNKNOWN_VARIANCE);
+    let w = e.angular_velocity;
     msgs::Odometry {
         header: msgs::Header::new(e.stamp_ns, &config.odom_frame),
         child_frame_id: config.base_frame.clone(),
@@ -111,7 +90,9 @@ pub fn odometry(e: &Estimate, config: &OutputConfig, velocity_std: f64) -> msgs:
                 UNKNOWN_VARIANCE,
                 roll,
                 pitch,
-                yaw,
+                yaw + model
+                    .yaw_variance(e.travel.seconds)
+                    .unwrap_or(UNKNOWN_VARIANCE),
             ]),
         },
         twist: msgs::TwistWithCovariance {
@@ -121,16 +102,13 @@ pub fn odometry(e: &Estimate, config: &OutputConfig, velocity_std: f64) -> msgs:
                     y: v_body.y,
                     z: v_body.z,
                 },
-                angular: msgs::Vector3::default(),
+                angular: msgs::Vector3 {
+                    x: w.x,
+                    y: w.y,
+                    z: w.z,
+                },
             },
-            covariance: diagonal([
-                v_var,
-                v_var,
-                v_var,
-                UNKNOWN_VARIANCE,
-                UNKNOWN_VARIANCE,
-                UNKNOWN_VARIANCE,
-            ]),
+            covariance: diagonal([v_var, v_var, v_var, w_var, w_var, w_var]),
         },
     }
 }
@@ -169,22 +147,21 @@ pub struct Published {
 #[derive(Debug, Clone)]
 pub struct Outputs {
     config: OutputConfig,
-    velocity_std: f64,
+    model: ErrorModel,
     path: PathBuilder,
 }
 
 impl Outputs {
-    /// `measured_rmse`: the velocity source's measured error, used when `velocity_std` is 0.
-    pub fn new(config: &OutputConfig, measured_rmse: Option<f64>) -> Result<Self, NoMeasuredError> {
-        Ok(Outputs {
+    pub fn new(config: &OutputConfig, model: ErrorModel) -> Self {
+        Outputs {
             config: config.clone(),
-            velocity_std: velocity_std(config, measured_rmse)?,
+            model,
             path: PathBuilder::new(config),
-        })
+        }
     }
 
-    pub fn velocity_std(&self) -> f64 {
-        self.velocity_std
+    pub fn model(&self) -> &ErrorModel {
+        &self.model
     }
 
     pub fn publishes_tf(&self) -> bool {
@@ -193,7 +170,7 @@ impl Outputs {
 
     pub fn push(&mut self, e: &Estimate) -> Published {
         Published {
-            odometry: odometry(e, &self.config, self.velocity_std),
+            odometry: odometry(e, &self.config, &self.model),
             path: self.path.push(e),
             tf: self.config.publish_tf.then(|| transform(e, &self.config)),
         }
@@ -282,6 +259,8 @@ impl PathBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::integrate::Travel;
+    use crate::uncertainty::Drift;
     use nalgebra::{UnitQuaternion, Vector2};
     use std::f64::consts::FRAC_PI_2;
 
@@ -294,20 +273,54 @@ mod tests {
             position: Vector2::new(3.0, 4.0),
             orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
             distance: 10.0,
+            travel: Travel {
+                seconds: 20.0,
+                speed_sq: 28.8,
+            },
+            angular_velocity: Vector3::new(0.0, 0.0, 0.3),
+        }
+    }
+
+    fn model(yaw_drift: Option<f64>) -> ErrorModel {
+        ErrorModel {
+            twist_std: 0.4,
+            drift: Drift {
+                rate: 0.02,
+                speed: 0.1,
+            },
+            yaw_drift,
+            interval_s: 0.05,
         }
     }
 
     #[test]
     fn twist_is_expressed_in_the_body_frame() {
         // The phone faces world +y (yaw 90 degrees) and walks along +y: body x forward.
-        let o = odometry(&estimate(7, FRAC_PI_2), &OutputConfig::default(), 0.4);
+        let config = OutputConfig::default();
+        let o = odometry(&estimate(7, FRAC_PI_2), &config, &model(Some(1e-4)));
         assert!((o.twist.twist.linear.x - 1.2).abs() < 1e-12);
         assert!(o.twist.twist.linear.y.abs() < 1e-12);
+        assert_eq!(o.twist.twist.angular.z, 0.3);
         assert_eq!(o.header.frame_id, "odom");
         assert_eq!(o.child_frame_id, "base_link");
         assert_eq!(o.pose.pose.position.x, 3.0);
-        assert!((o.pose.covariance[0] - (1e-6 + 0.5)).abs() < 1e-12);
-        assert!((o.twist.covariance[0] - 0.16).abs() < 1e-12 && o.twist.covariance[7] > 0.0);
+    }
+
+    #[test]
+    fn covariances_grow_as_the_error_model_says() {
+        let config = OutputConfig::default();
+        let o = odometry(&estimate(7, 0.0), &config, &model(Some(1e-4)));
+        // 20 s at 1.2 m/s: 0.02 * 20 + 0.1 * 28.8; yaw 1e-4 * 20; the twist's share of
+        // 0.02 + 0.1 * 1.44 per 50 ms.
+        assert!((o.pose.covariance[0] - 3.28).abs() < 1e-12);
+        assert_eq!(o.pose.covariance[0], o.pose.covariance[7]);
+        assert!((o.pose.covariance[35] - 2e-3).abs() < 1e-15);
+        assert!((o.twist.covariance[0] - 3.28).abs() < 1e-12);
+        assert_eq!(o.twist.covariance[14], o.twist.covariance[0]);
+        assert!((o.twist.covariance[35] - 2e-3).abs() < 1e-15);
+        let unmeasured = odometry(&estimate(7, 0.0), &config, &model(None));
+        assert_eq!(unmeasured.twist.covariance[35], UNKNOWN_VARIANCE);
+        assert_eq!(unmeasured.pose.covariance[35], UNKNOWN_VARIANCE);
     }
 
     #[test]
@@ -344,21 +357,13 @@ mod tests {
     }
 
     #[test]
-    fn twist_deviation_comes_from_the_parameter_or_the_measured_error() {
-        let mut config = OutputConfig::default();
+    fn outputs_publish_the_pose_and_its_transform() {
+        let config = OutputConfig {
+            publish_tf: true,
+            ..Default::default()
+        };
         assert_eq!(config.velocity_std, 0.0, "measured by default");
-        let std = velocity_std(&config, Some(0.6)).unwrap();
-        assert!((std - 0.6 / 2f64.sqrt()).abs() < 1e-12);
-        assert!(
-            velocity_std(&config, None)
-                .unwrap_err()
-                .to_string()
-                .contains("set output.velocity_std")
-        );
-        config.velocity_std = 0.3;
-        assert_eq!(velocity_std(&config, None).unwrap(), 0.3);
-        config.publish_tf = true;
-        let mut outputs = Outputs::new(&config, None).unwrap();
+        let mut outputs = Outputs::new(&config, model(Some(1e-4)));
         let p = outputs.push(&estimate(5, 0.0));
         let tf = p.tf.expect("tf on");
         assert_eq!(tf.transforms[0].child_frame_id, "base_link");

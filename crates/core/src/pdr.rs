@@ -171,7 +171,7 @@ impl VelocitySource for Pdr {
         *self = Pdr::new(self.config.clone(), self.rate_hz);
     }
 
-    fn measured_rmse(&self) -> Option<f64> {
+    fn measured_error(&self) -> Option<crate::velocity::VelocityError> {
         crate::velocity::measured(crate::velocity::Method::Pdr)
     }
 }

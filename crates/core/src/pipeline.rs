@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::ahrs::AhrsConfig;
 use crate::align::AlignedSample;
 use crate::imu::{GRAVITY, ImuSample};
-use crate::integrate::Integrator;
+use crate::integrate::{Integrator, Travel};
 pub use crate::orientation::OrientationSource;
 use crate::orientation::Orienter;
 use crate::resample::{Continuity, Resampler, Window, Windower};
@@ -54,6 +54,11 @@ impl PipelineConfig {
     pub fn period_ns(&self) -> i64 {
         crate::resample::period_ns(self.rate_hz)
     }
+
+    /// The spacing of the estimates, s.
+    pub fn interval_s(&self) -> f64 {
+        self.stride as f64 / self.rate_hz
+    }
 }
 
 /// One output of the pipeline: the state at the centre of what one estimate spans, one window
@@ -73,6 +78,10 @@ pub struct Estimate {
     pub orientation: UnitQuaternion<f64>,
     /// Path length integrated so far, m.
     pub distance: f64,
+    /// The motion integrated so far.
+    pub travel: Travel,
+    /// Angular velocity at the stamp, body frame, rad/s: the gyro averaged over one stride.
+    pub angular_velocity: Vector3<f64>,
 }
 
 /// What happened to one pushed sample; drivers log these and count them.
@@ -159,6 +168,7 @@ pub struct Pipeline {
     last_accel: Option<Vector3<f64>>,
     grid: Vec<AlignedSample>,
     window: usize,
+    stride: usize,
     batch: usize,
     /// Samples of the windows waiting for the source, `window` each.
     pending: Vec<AlignedSample>,
@@ -224,6 +234,7 @@ impl Pipeline {
             last_accel: None,
             grid: Vec::new(),
             window: config.window,
+            stride: config.stride.max(1),
             batch: config.batch.max(1),
             pending: Vec::new(),
             velocities: Vec::new(),
@@ -284,6 +295,13 @@ impl Pipeline {
                 .samples
                 .partition_point(|s| s.stamp_ns < stamp_ns)
                 .min(window.samples.len() - 1);
+            let from = at.saturating_sub(self.stride / 2);
+            let around = &window.samples[from..(from + self.stride).min(window.samples.len())];
+            let gyro: Vector3<f64> = around
+                .iter()
+                .map(|s| s.orientation.inverse() * s.gyro)
+                .sum::<Vector3<f64>>()
+                / around.len() as f64;
             out.push(Estimate {
                 stamp_ns,
                 span_first_ns: span.first_ns,
@@ -292,6 +310,8 @@ impl Pipeline {
                 position,
                 orientation: window.samples[at].orientation,
                 distance: self.integrator.distance(),
+                travel: self.integrator.travel(),
+                angular_velocity: gyro,
             });
         }
         self.pending.clear();
@@ -382,6 +402,36 @@ mod tests {
         assert!(
             (out[20].position.x - 1.0).abs() < 1e-12,
             "20 x 50 ms at 1 m/s"
+        );
+    }
+
+    #[test]
+    fn estimates_carry_the_body_rate_and_the_motion_integrated() {
+        // A phone on its side turning about its own z axis at 0.5 rad/s.
+        let side = UnitQuaternion::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+        let mut p = pipeline();
+        let mut out = Vec::new();
+        for i in 0..400 {
+            let s = ImuSample {
+                gyro: Vector3::new(0.0, 0.0, 0.5),
+                accel: side.inverse() * Vector3::new(0.0, 0.0, 9.81),
+                orientation: Some(side),
+                ..sample(i * 5_000_000)
+            };
+            p.push(&s, &mut out);
+        }
+        let last = out.last().unwrap();
+        assert!((last.angular_velocity - Vector3::new(0.0, 0.0, 0.5)).norm() < 1e-9);
+        // 20 steps of 50 ms at 1 m/s.
+        assert!(
+            (last.travel.seconds - 1.0).abs() < 1e-9,
+            "{:?}",
+            last.travel
+        );
+        assert!(
+            (last.travel.speed_sq - 1.0).abs() < 1e-9,
+            "{:?}",
+            last.travel
         );
     }
 

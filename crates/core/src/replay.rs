@@ -14,9 +14,10 @@ use crate::bag::{
 use crate::eval::{EvalConfig, EvalError, Scored, Scorer};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
-use crate::output::{NoMeasuredError, OutputConfig, Outputs, velocity_std};
+use crate::output::{OutputConfig, Outputs};
 use crate::perturb::{Perturbation, Perturber};
 use crate::pipeline::{Counters, Estimate, Pipeline, PipelineConfig};
+use crate::uncertainty::{ErrorModel, NoMeasuredError};
 use crate::velocity::{MethodSpec, VelocitySource};
 
 #[derive(Debug, thiserror::Error)]
@@ -302,7 +303,9 @@ pub fn replay(
     // The output bag carries the first method, with that method's covariance.
     let out = match (output, setup.sources.first()) {
         (Some(o), Some((_, source))) => {
-            let outputs = Outputs::new(&setup.output, source.measured_rmse())?;
+            let model =
+                ErrorModel::of(source.as_ref(), &setup.output, setup.pipeline.interval_s())?;
+            let outputs = Outputs::new(&setup.output, model);
             Some(OutputBag::create(o, outputs, &topics.ground_truth)?)
         }
         _ => None,
@@ -312,14 +315,14 @@ pub fn replay(
         t.iter()
             .any(|t| t.name == topics.ground_truth && t.count != Some(0))
     });
-    let interval_s = setup.pipeline.stride as f64 / setup.pipeline.rate_hz;
+    let interval_s = setup.pipeline.interval_s();
     let mut r = Replayer {
         lanes: setup
             .sources
             .into_iter()
             .map(|(method, source)| {
-                // The twist deviation the odometry of this source reports, to check it against.
-                let std = velocity_std(&setup.output, source.measured_rmse()).ok();
+                // The error model the odometry of this source reports, to check it against.
+                let model = ErrorModel::of(source.as_ref(), &setup.output, interval_s).ok();
                 Lane {
                     method,
                     scorer: scored.then(|| {
@@ -329,7 +332,7 @@ pub fn replay(
                             GROUND_TRUTH_MAX_GAP,
                             scoring.keep_frames,
                         )
-                        .with_velocity_std(std)
+                        .with_error_model(model)
                     }),
                     pipeline: Pipeline::new(&setup.pipeline, source),
                     estimates: Vec::new(),

@@ -1,8 +1,10 @@
 //! Result tables: per-bag rows and a per-method summary, as text and as JSON.
 
+use std::collections::BTreeMap;
+
 use serde_json::{Map, Value, json};
 
-use crate::eval::calibration::{Coverage, HORIZONS_S};
+use crate::eval::calibration::{self, Coverage, DriftPair, HORIZONS_S, YawDrift};
 use crate::eval::{EvalConfig, Score};
 use crate::perturb::Perturbation;
 use crate::velocity::VelocityError;
@@ -200,9 +202,7 @@ fn table(
     }
     out.push_str(&improvement(rows, &columns));
     out.push_str(&ablation(rows, &columns, variants));
-    if kind == Kind::Dense {
-        out.push_str(&calibration(rows));
-    }
+    out.push_str(&calibration(rows, kind));
     out
 }
 
@@ -216,8 +216,6 @@ pub struct Pooled {
     pub windows: usize,
     /// The window errors against the reported twist deviation (empty if not reported).
     pub twist: Coverage,
-    /// The drift over each of [`HORIZONS_S`] against the integrated twist deviation.
-    pub position: [Coverage; HORIZONS_S.len()],
 }
 
 impl From<Pooled> for VelocityError {
@@ -227,6 +225,7 @@ impl From<Pooled> for VelocityError {
             std_x: p.std_x,
             std_y: p.std_y,
             windows: p.windows,
+            drift: None,
         }
     }
 }
@@ -234,7 +233,6 @@ impl From<Pooled> for VelocityError {
 pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
     let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
     let mut twist = Coverage::default();
-    let mut position = [Coverage::default(); HORIZONS_S.len()];
     for m in rows
         .iter()
         .filter(|r| r.method == method)
@@ -246,9 +244,6 @@ pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
         sy += m.vel_window_y.powi(2) * w;
         n += m.windows;
         twist.merge(&m.twist_coverage);
-        for (p, c) in position.iter_mut().zip(&m.position_coverage) {
-            p.merge(c);
-        }
     }
     (n > 0).then(|| {
         let n_f = n as f64;
@@ -258,77 +253,138 @@ pub fn pooled(rows: &[Row], method: &str) -> Option<Pooled> {
             std_y: (sy / n_f).sqrt(),
             windows: n,
             twist,
-            position,
         }
     })
 }
 
-/// How well each method's reported twist deviation matches its window velocity errors, and the
-/// position deviation an EKF integrating that twist would claim matches the drift.
-fn calibration(rows: &[Row]) -> String {
+/// A method's drift over each of [`HORIZONS_S`] against its error model, pooled over its bags
+/// of either kind; `None` where none was scored.
+pub fn pooled_position(rows: &[Row], method: &str) -> Option<[Coverage; HORIZONS_S.len()]> {
+    let mut position = [Coverage::default(); HORIZONS_S.len()];
+    for r in rows.iter().filter(|r| r.method == method) {
+        let scored = match &r.metrics {
+            Score::Dense(m) => &m.position_coverage,
+            Score::Waypoints(m) => &m.position_coverage,
+        };
+        for (p, c) in position.iter_mut().zip(scored) {
+            p.merge(c);
+        }
+    }
+    position.iter().any(|c| c.errors > 0).then_some(position)
+}
+
+/// A method's heading error change over each of [`HORIZONS_S`], pooled over its dense bags.
+pub fn pooled_yaw(rows: &[Row], method: &str) -> [YawDrift; HORIZONS_S.len()] {
+    let mut yaw = [YawDrift::default(); HORIZONS_S.len()];
+    for m in rows
+        .iter()
+        .filter(|r| r.method == method)
+        .filter_map(|r| r.metrics.dense())
+    {
+        for (y, c) in yaw.iter_mut().zip(&m.yaw_drift) {
+            y.merge(c);
+        }
+    }
+    yaw
+}
+
+/// How well each method's reported twist deviation matches its window velocity errors (dense
+/// bags), and its modelled position drift the drift (either kind).
+fn calibration(rows: &[Row], kind: Kind) -> String {
     let mw = method_width(rows);
-    let mut out = format!(
-        "\ntwist calibration (window velocity error pooled over windows; within k std: share of x and y errors under k reported std, 68 / 95 / 99.7 % when calibrated; NLL: mean 2-D Gaussian negative log-likelihood)\n{:<mw$}  {:>8}  {:>10}  {:>10}  {:>10}  {:>10}  {:>10}  {:>10}  {:>8}\n",
-        "method", "windows", "RMSE m/s", "x m/s", "y m/s", "within std", "2 std", "3 std", "NLL"
-    );
+    let mut out = String::new();
+    if kind == Kind::Dense {
+        out.push_str(&format!(
+            "\ntwist calibration (window velocity error pooled over windows; within k std: share of x and y errors under k reported std, 68 / 95 / 99.7 % when calibrated; NLL: mean 2-D Gaussian negative log-likelihood)\n{:<mw$}  {:>8}  {:>10}  {:>10}  {:>10}  {:>10}  {:>10}  {:>10}  {:>8}\n",
+            "method", "windows", "RMSE m/s", "x m/s", "y m/s", "within std", "2 std", "3 std", "NLL"
+        ));
+        for method in methods(rows) {
+            if let Some(p) = pooled(rows, method) {
+                out.push_str(&format!(
+                    "{method:<mw$}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>9.1}%  {:>9.1}%  {:>9.1}%  {:>8.3}\n",
+                    p.windows,
+                    p.rmse,
+                    p.std_x,
+                    p.std_y,
+                    p.twist.share(1) * 100.0,
+                    p.twist.share(2) * 100.0,
+                    p.twist.share(3) * 100.0,
+                    p.twist.mean(),
+                ));
+            }
+        }
+    }
     let mut position = format!(
-        "\nposition calibration (drift over each horizon against the std an EKF integrating the twist messages as independent claims, std * sqrt(dt * h) per axis: within std, 68 % when calibrated / mean NEES, 2 when calibrated)\n{:<mw$}",
+        "\nposition calibration (drift over each horizon against the error model's std for the motion integrated over it, which an EKF integrating the twist gets: within std, 68 % when calibrated / mean NEES, 2 when calibrated)\n{:<mw$}",
         "method"
     );
     for h in HORIZONS_S {
         position.push_str(&format!("  {:>16}", format!("{h:.0} s")));
     }
     position.push('\n');
+    let mut any = false;
     for method in methods(rows) {
-        if let Some(p) = pooled(rows, method) {
-            out.push_str(&format!(
-                "{method:<mw$}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>9.1}%  {:>9.1}%  {:>9.1}%  {:>8.3}\n",
-                p.windows,
-                p.rmse,
-                p.std_x,
-                p.std_y,
-                p.twist.share(1) * 100.0,
-                p.twist.share(2) * 100.0,
-                p.twist.share(3) * 100.0,
-                p.twist.mean(),
-            ));
-            if p.position.iter().any(|c| c.errors > 0) {
-                position.push_str(&format!("{method:<mw$}"));
-                for c in &p.position {
-                    position.push_str(&format!(
-                        "  {:>16}",
-                        format!("{:.1}% / {:.2}", c.share(1) * 100.0, c.mean())
-                    ));
-                }
-                position.push('\n');
+        if let Some(p) = pooled_position(rows, method) {
+            any = true;
+            position.push_str(&format!("{method:<mw$}"));
+            for c in &p {
+                position.push_str(&format!(
+                    "  {:>16}",
+                    format!("{:.1}% / {:.2}", c.share(1) * 100.0, c.mean())
+                ));
             }
+            position.push('\n');
         }
     }
-    out + &position
+    if any {
+        out.push_str(&position);
+    }
+    out
 }
 
-/// Each method's pooled window velocity error, as `models/velocity-error.json` keeps it for the
-/// sources without weights (`eval --velocity-error`).
-pub fn velocity_errors(rows: &[Row], command: &str) -> Value {
+/// The drift pairs of one method, by the kind of ground truth they come from: what its drift
+/// model is fitted to, each kind weighing the same.
+#[derive(Debug, Clone, Default)]
+pub struct MethodPairs {
+    pub dense: Vec<DriftPair>,
+    pub waypoints: Vec<DriftPair>,
+}
+
+/// Each method's measured error as `models/velocity-error.json` keeps it (`eval
+/// --velocity-error`): the window velocity error pooled over the dense bags, and the drift model
+/// fitted to the drift pairs of either kind; and the orientation's yaw drift.
+pub fn velocity_errors(
+    rows: &[Row],
+    pairs: &BTreeMap<String, MethodPairs>,
+    command: &str,
+) -> Value {
     let mut methods_out = Map::new();
+    let mut yaw = None;
     for method in methods(rows) {
-        if let Some(p) = pooled(rows, method) {
-            methods_out.insert(
-                method.to_string(),
-                json!({
-                    "rmse": p.rmse,
-                    "std_x": p.std_x,
-                    "std_y": p.std_y,
-                    "windows": p.windows,
-                    "within_std_when_measured": number(p.twist.share(1)),
-                }),
-            );
+        let Some(p) = pooled(rows, method) else {
+            continue;
+        };
+        let mut o = json!({
+            "rmse": p.rmse,
+            "std_x": p.std_x,
+            "std_y": p.std_y,
+            "windows": p.windows,
+            "within_std_when_measured": number(p.twist.share(1)),
+        });
+        let drift = pairs
+            .get(method)
+            .and_then(|m| calibration::fit_drift(&[m.dense.as_slice(), m.waypoints.as_slice()]));
+        if let Some(d) = drift {
+            o["drift"] = json!(d);
         }
+        methods_out.insert(method.to_string(), o);
+        yaw = yaw.or_else(|| calibration::fit_yaw_drift(&pooled_yaw(rows, method)));
     }
     json!({
-        "what": "window velocity error (window frame) pooled over every window with ground truth, m/s; the twist std per axis is rmse / sqrt(2)",
+        "what": "per method: the window velocity error (window frame) pooled over every window with ground truth, m/s (the twist std per axis is rmse / sqrt(2)); drift: the position error variance per axis grows at rate + speed * |v|^2 m^2/s, fitted over 30 and 60 s; orientation.yaw_drift: the heading error variance growth of the messages' orientation, rad^2/s (docs/node.md, Odometry covariance)",
         "command": command,
         "methods": methods_out,
+        "orientation": {"yaw_drift": yaw.map_or(Value::Null, number)},
     })
 }
 
@@ -569,9 +625,11 @@ pub fn json(rows: &[Row], config: &EvalConfig, variants: &[Variant]) -> Value {
                            "within_3_std": number(p.twist.share(3)),
                            "nll": number(p.twist.mean())}),
                 );
+            }
+            if let Some(p) = pooled_position(&rows, method) {
                 let position: Vec<Value> = HORIZONS_S
                     .iter()
-                    .zip(&p.position)
+                    .zip(&p)
                     .map(|(h, c)| {
                         json!({"horizon_s": h, "drifts": c.errors,
                                "within_std": number(c.share(1)),
@@ -622,6 +680,7 @@ mod tests {
                 windows: 4,
                 twist_coverage: Default::default(),
                 position_coverage: Default::default(),
+                yaw_drift: Default::default(),
                 length: 3.0,
                 gt_length: 4.0,
                 frames: 10,
@@ -645,6 +704,7 @@ mod tests {
                 gt_length: 10.0,
                 fixes: 6,
                 duration: 30.0,
+                position_coverage: Default::default(),
             }),
         }
     }
@@ -704,7 +764,9 @@ mod tests {
             (p.twist.share(1), p.twist.share(2), p.twist.share(3)),
             (0.5, 0.75, 1.0)
         );
-        assert_eq!((p.position[0].errors, p.position[0].mean()), (2, 1.0));
+        let position = pooled_position(&rows, "pdr").unwrap();
+        assert_eq!((position[0].errors, position[0].mean()), (2, 1.0));
+        assert_eq!(pooled_position(&rows, "zero"), None);
         let t = text(&rows, &EvalConfig::default(), &[]);
         let line = t
             .lines()
@@ -722,6 +784,40 @@ mod tests {
             (h["horizon_s"].as_f64(), h["nees"].as_f64()),
             (Some(10.0), Some(1.0))
         );
+    }
+
+    #[test]
+    fn the_measured_errors_carry_the_fitted_drift_and_yaw_drift() {
+        let mut r = row("a", "pdr", 1.0);
+        if let Score::Dense(m) = &mut r.metrics {
+            m.twist_coverage
+                .add_twist(nalgebra::Vector2::new(0.1, 0.1), 0.2);
+            m.yaw_drift[1].add(0.1, 10.0);
+            m.yaw_drift[2].add(0.3, 30.0);
+        }
+        let pair = |horizon: usize, seconds: f64, drift: f64| DriftPair {
+            horizon,
+            travel: crate::integrate::Travel {
+                seconds,
+                speed_sq: seconds,
+            },
+            drift: nalgebra::Vector2::new(drift, -drift),
+        };
+        let pairs = BTreeMap::from([(
+            "pdr".to_string(),
+            MethodPairs {
+                dense: vec![pair(1, 30.0, 1.0), pair(2, 60.0, 1.5)],
+                waypoints: vec![pair(1, 30.0, 2.0), pair(2, 60.0, 2.5)],
+            },
+        )]);
+        let j = velocity_errors(&[r], &pairs, "inertial_odometry eval x");
+        // Heading variance rates 1e-3 and 3e-3 rad^2/s, at 30 and 60 s.
+        let q = j["orientation"]["yaw_drift"].as_f64().unwrap();
+        assert!((q - 2e-3).abs() < 1e-12, "{q}");
+        let e: VelocityError = serde_json::from_value(j["methods"]["pdr"].clone()).unwrap();
+        let drift = e.drift.expect("fitted");
+        assert!(drift.rate > 0.0 && drift.speed > 0.0, "{drift:?}");
+        assert_eq!(j["command"], "inertial_odometry eval x");
     }
 
     #[test]

@@ -11,28 +11,45 @@ use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 use crate::resample::Window;
+use crate::uncertainty::Drift;
 
-/// Per-axis velocity error measured on validation bags (m/s): the odometry twist covariance.
+/// A source's error measured on validation bags: what the odometry's covariance is made from
+/// ([`crate::uncertainty::ErrorModel`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct VelocityError {
+    /// Window velocity error, m/s: its RMS over both axes and along each.
     pub rmse: f64,
     pub std_x: f64,
     pub std_y: f64,
     pub windows: usize,
+    /// How fast the integrated position error grows, measured over 30 and 60 s; `None` in
+    /// weights written before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<Drift>,
 }
 
 /// The sources without weights have their error measured by `eval --velocity-error`, into this
 /// file (see its `command`); a network's is in its weights' `.json`.
 const MEASURED: &str = include_str!("../../../models/velocity-error.json");
 
-/// The measured error of `method` in [`MEASURED`]. The file is part of the build, so a missing
-/// entry is a build mistake that the tests catch, not a user's.
-pub(crate) fn measured(method: Method) -> Option<f64> {
+/// The measured growth of the yaw error variance of the messages' orientation (the game rotation
+/// vector), rad^2/s: the same whatever the velocity source.
+pub fn measured_yaw_drift() -> Option<f64> {
+    table()["orientation"]["yaw_drift"].as_f64()
+}
+
+fn table() -> &'static serde_json::Value {
     static TABLE: std::sync::LazyLock<serde_json::Value> =
         std::sync::LazyLock::new(|| serde_json::from_str(MEASURED).unwrap_or_default());
-    serde_json::from_value::<VelocityError>(TABLE["methods"][method.name()].clone())
-        .ok()
-        .map(|e| e.rmse)
+    &TABLE
+}
+
+/// The measured error of `method` in [`MEASURED`]. The file is part of the build, so a missing
+/// entry is a build mistake that the tests catch, not a user's. A network's twist error comes
+/// with its weights; what this file adds for it is the drift, which belongs
+/// to the method and the pipeline more than to one set of weights.
+pub fn measured(method: Method) -> Option<VelocityError> {
+    serde_json::from_value::<VelocityError>(table()["methods"][method.name()].clone()).ok()
 }
 
 pub trait VelocitySource: Send {
@@ -57,9 +74,9 @@ pub trait VelocitySource: Send {
     /// The stream restarted after a hole: forget anything carried between windows.
     fn reset(&mut self) {}
 
-    /// RMSE of this source's window velocities against ground truth on validation bags, m/s:
-    /// what the odometry's twist covariance is made from. `None` when never measured.
-    fn measured_rmse(&self) -> Option<f64> {
+    /// This source's error measured on validation bags: what the odometry's covariance is made
+    /// from. `None` when never measured.
+    fn measured_error(&self) -> Option<VelocityError> {
         None
     }
 }
@@ -73,7 +90,7 @@ impl VelocitySource for Zero {
         Vector2::zeros()
     }
 
-    fn measured_rmse(&self) -> Option<f64> {
+    fn measured_error(&self) -> Option<VelocityError> {
         measured(Method::Zero)
     }
 }
@@ -217,6 +234,19 @@ impl FromStr for MethodSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_built_in_method_has_its_drift_measured() {
+        for method in Method::ALL {
+            let e = measured(method).unwrap_or_else(|| panic!("{method}: no entry"));
+            let d = e.drift.unwrap_or_else(|| panic!("{method}: no drift"));
+            assert!(
+                e.rmse > 0.0 && d.rate > 0.0 && d.speed >= 0.0,
+                "{method}: {e:?}"
+            );
+        }
+        assert!(measured_yaw_drift().is_some_and(|q| q > 0.0 && q < 0.01));
+    }
 
     #[test]
     fn method_specs_name_a_method_and_maybe_its_weights() {

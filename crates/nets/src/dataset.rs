@@ -167,6 +167,8 @@ impl Sequence {
                     position: integrator.step(stamp_ns, velocity),
                     orientation: self.samples[start + window / 2].orientation,
                     distance: integrator.distance(),
+                    travel: integrator.travel(),
+                    angular_velocity: Vector3::zeros(),
                 }
             })
             .collect()

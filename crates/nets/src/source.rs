@@ -11,7 +11,7 @@ use super::inference_device;
 use super::sgemm::{Kernel, Precision};
 use super::weights::{self, WeightsError, WeightsInfo};
 use inertial_odometry_core::resample::Window;
-use inertial_odometry_core::velocity::VelocitySource;
+use inertial_odometry_core::velocity::{Method, VelocityError, VelocitySource, measured};
 
 /// How the networks run: the parameters `inference.*`, which the command line's `--kernel`,
 /// `--precision`, `--yaw-ensemble` and `--yaw-mode` override.
@@ -182,7 +182,18 @@ impl VelocitySource for NetworkSource {
         self.windows_run = 0;
     }
 
-    fn measured_rmse(&self) -> Option<f64> {
-        self.info.velocity_error.map(|e| e.rmse)
+    /// The weights' own twist error, with the drift measured for this architecture's shipped
+    /// weights where the weights carry none.
+    fn measured_error(&self) -> Option<VelocityError> {
+        let mut error = self.info.velocity_error?;
+        let shipped = self
+            .info
+            .architecture
+            .name()
+            .parse::<Method>()
+            .ok()
+            .and_then(measured);
+        error.drift = error.drift.or(shipped.and_then(|e| e.drift));
+        Some(error)
     }
 }

@@ -19,8 +19,10 @@ use nalgebra::{Rotation2, UnitQuaternion, Vector2, Vector3};
 use serde::Serialize;
 
 use crate::align::yaw;
+use crate::integrate::Travel;
 use crate::pipeline::Estimate;
-use calibration::{Coverage, HORIZONS_S, integrated_std};
+use crate::uncertainty::{Drift as DriftModel, ErrorModel};
+use calibration::{Coverage, DriftPair, HORIZONS_S, YawDrift};
 use waypoints::{WaypointMetrics, Waypoints};
 
 /// One ground-truth pose (mocap), world frame of the recording.
@@ -238,9 +240,12 @@ pub struct Metrics {
     /// The window velocity errors against the reported twist deviation (empty when the scorer
     /// was not told it).
     pub twist_coverage: Coverage,
-    /// The drift over each of [`HORIZONS_S`] against the deviation an EKF integrating the twist
-    /// would claim for it (empty when not told the twist deviation, or shorter runs).
+    /// The drift over each of [`HORIZONS_S`] against the error model's claim for the motion
+    /// integrated over it, which an EKF integrating the twist gets (empty when not told the
+    /// model, or shorter runs).
     pub position_coverage: [Coverage; HORIZONS_S.len()],
+    /// The heading error's change over each of [`HORIZONS_S`].
+    pub yaw_drift: [YawDrift; HORIZONS_S.len()],
     /// Horizontal path length of the scored estimate and of the ground truth at the same
     /// frames, m (their ratio shows a scale error).
     pub length: f64,
@@ -266,12 +271,17 @@ pub struct Frame {
     pub stamp_ns: i64,
     pub estimate: Vector2<f64>,
     pub truth: Vector2<f64>,
+    /// The motion integrated up to this frame.
+    pub travel: Travel,
+    /// The odometry's heading error since the alignment, rad (NaN without a true orientation).
+    pub heading: f64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
     pub metrics: Metrics,
     pub frames: Vec<Frame>,
+    pub pairs: Vec<DriftPair>,
 }
 
 /// A bag's metrics, by the kind of its ground truth.
@@ -321,6 +331,8 @@ impl Score {
 pub struct Scored {
     pub score: Score,
     pub frames: Vec<Frame>,
+    /// The drift pairs the error model is fitted to (kept with the frames).
+    pub pairs: Vec<DriftPair>,
 }
 
 #[derive(Debug, Clone, thiserror::Error, PartialEq)]
@@ -336,25 +348,33 @@ pub enum EvalError {
 }
 
 /// RoNIN's RTE over `delta` frames (RMS of endpoint drift, Euclidean norm), kept over the last
-/// `delta` frames only.
+/// `delta` frames only; over the calibration horizons also the drift's and the heading's
+/// calibration.
 #[derive(Debug, Clone)]
-struct Drift {
+struct Rte {
     delta: usize,
     recent: VecDeque<Frame>,
     sum: f64,
     pairs: usize,
-    /// Each drift scored against this deviation per axis, when given.
-    coverage: Option<(f64, Coverage)>,
+    /// Each drift scored against the model's claim, when given.
+    coverage: Option<(DriftModel, Coverage)>,
+    yaw: YawDrift,
+    /// The index in [`HORIZONS_S`], and the pairs when kept.
+    horizon: usize,
+    kept: Option<Vec<DriftPair>>,
 }
 
-impl Drift {
+impl Rte {
     fn new(delta: usize) -> Self {
-        Drift {
+        Rte {
             delta,
             recent: VecDeque::with_capacity(delta + 1),
             sum: 0.0,
             pairs: 0,
             coverage: None,
+            yaw: YawDrift::default(),
+            horizon: 0,
+            kept: None,
         }
     }
 
@@ -365,8 +385,18 @@ impl Drift {
             let d = drift(&a, &f);
             self.sum += d.norm_squared();
             self.pairs += 1;
-            if let Some((std, coverage)) = &mut self.coverage {
-                coverage.add_position(d, *std);
+            let travel = f.travel - a.travel;
+            if let Some((model, coverage)) = &mut self.coverage {
+                coverage.add_position(d, model.variance(travel).sqrt());
+            }
+            let turn = Rotation2::new(f.heading) * Rotation2::new(a.heading).inverse();
+            self.yaw.add(turn.angle(), travel.seconds);
+            if let Some(kept) = &mut self.kept {
+                kept.push(DriftPair {
+                    horizon: self.horizon,
+                    travel,
+                    drift: d,
+                });
             }
         }
         self.recent.push_back(f);
@@ -430,19 +460,18 @@ pub struct Scorer {
     /// RoNIN's alignment, from the first estimate with ground truth after the settling time: the
     /// yaw of gt_orientation * game_rotation^-1 and the translation onto the ground truth there.
     alignment: Option<(Rotation2<f64>, Vector2<f64>)>,
-    rte: Drift,
-    rte_short: Drift,
+    rte: Rte,
+    rte_short: Rte,
     ate: MeanSquare,
     vel: MeanSquare,
     vel_window: MeanSquare,
     vel_window_x: MeanSquare,
     vel_window_y: MeanSquare,
-    /// The reported twist standard deviation, and the window velocity errors against it.
-    velocity_std: Option<f64>,
+    /// The reported error model, and the window velocity errors against its twist deviation.
+    model: Option<ErrorModel>,
     twist: Coverage,
-    /// Drift over each of [`HORIZONS_S`], scored against the integrated twist deviation.
-    horizons: Vec<Drift>,
-    interval_s: f64,
+    /// Drift over each of [`HORIZONS_S`], scored against the model's claim.
+    horizons: Vec<Rte>,
     first: Option<Frame>,
     last: Option<Frame>,
     length: f64,
@@ -483,17 +512,24 @@ impl Scorer {
             gt,
             pending: VecDeque::new(),
             alignment: None,
-            rte: Drift::new(frames_for(config.rte_horizon)),
-            rte_short: Drift::new(frames_for(config.rte_short_horizon)),
+            rte: Rte::new(frames_for(config.rte_horizon)),
+            rte_short: Rte::new(frames_for(config.rte_short_horizon)),
             ate: MeanSquare::default(),
             vel: MeanSquare::default(),
             vel_window: MeanSquare::default(),
             vel_window_x: MeanSquare::default(),
             vel_window_y: MeanSquare::default(),
-            velocity_std: None,
+            model: None,
             twist: Coverage::default(),
-            horizons: Vec::new(),
-            interval_s,
+            horizons: HORIZONS_S
+                .iter()
+                .enumerate()
+                .map(|(horizon, &h)| Rte {
+                    horizon,
+                    kept: keep_frames.then(Vec::new),
+                    ..Rte::new(frames_for(h))
+                })
+                .collect(),
             first: None,
             last: None,
             length: 0.0,
@@ -511,20 +547,13 @@ impl Scorer {
         }
     }
 
-    /// Also counts the window velocity components whose error lies within `std`, the twist
-    /// standard deviation the odometry reports for this source.
-    pub fn with_velocity_std(mut self, std: Option<f64>) -> Self {
-        self.velocity_std = std;
-        let interval_s = self.interval_s;
-        self.horizons = std.map_or(Vec::new(), |std| {
-            HORIZONS_S
-                .iter()
-                .map(|&h| Drift {
-                    coverage: Some((integrated_std(std, interval_s, h), Coverage::default())),
-                    ..Drift::new(frames_in(h, interval_s))
-                })
-                .collect()
-        });
+    /// Also scores the window velocity errors and the drift against `model`, the error model
+    /// the odometry reports for this source.
+    pub fn with_error_model(mut self, model: Option<ErrorModel>) -> Self {
+        self.model = model;
+        for h in &mut self.horizons {
+            h.coverage = model.map(|m| (m.drift, Coverage::default()));
+        }
         self
     }
 
@@ -553,15 +582,18 @@ impl Scorer {
         let keep = self.kept.is_some();
         match self.waypoints {
             Some(w) if self.kind.scores_waypoints(|| w.sparse()) => {
-                let (metrics, frames) = waypoints::score(&w.finish(), self.fit)?;
+                let (metrics, frames, pairs) =
+                    waypoints::score(&w.finish(), self.fit, self.model.as_ref())?;
                 Ok(Scored {
                     score: Score::Waypoints(metrics),
                     frames: if keep { frames } else { Vec::new() },
+                    pairs: if keep { pairs } else { Vec::new() },
                 })
             }
             _ => self.finish_dense().map(|e| Scored {
                 score: Score::Dense(e.metrics),
                 frames: e.frames,
+                pairs: e.pairs,
             }),
         }
     }
@@ -601,6 +633,8 @@ impl Scorer {
             stamp_ns: e.stamp_ns,
             estimate: r * e.position + t,
             truth,
+            travel: e.travel,
+            heading: (to_gt * r.inverse()).angle(),
         };
         self.ate.add((f.estimate - f.truth).norm_squared());
         if let Some(last) = &self.last {
@@ -628,8 +662,8 @@ impl Scorer {
             self.vel_window.add(error.norm_squared());
             self.vel_window_x.add(error.x * error.x);
             self.vel_window_y.add(error.y * error.y);
-            if let Some(std) = self.velocity_std {
-                self.twist.add_twist(error, std);
+            if let Some(m) = &self.model {
+                self.twist.add_twist(error, m.twist_std);
             }
         }
     }
@@ -660,17 +694,22 @@ impl Scorer {
                 windows: self.vel_window.n,
                 twist_coverage: self.twist,
                 position_coverage: std::array::from_fn(|i| {
-                    self.horizons
-                        .get(i)
-                        .and_then(|h| h.coverage)
+                    self.horizons[i]
+                        .coverage
                         .map_or_else(Coverage::default, |(_, c)| c)
                 }),
+                yaw_drift: std::array::from_fn(|i| self.horizons[i].yaw),
                 length: self.length,
                 gt_length: self.gt_length,
                 frames: n,
                 duration: (last.stamp_ns - first.stamp_ns) as f64 * 1e-9,
             },
             frames: self.kept.unwrap_or_default(),
+            pairs: self
+                .horizons
+                .into_iter()
+                .flat_map(|h| h.kept.unwrap_or_default())
+                .collect(),
         })
     }
 }
@@ -723,7 +762,7 @@ pub fn score_run(
         w.estimate(e);
     }
     poses.for_each(|p| w.ground_truth(p));
-    waypoints::score(&w.finish(), config.fit()).map(|(m, _)| Score::Waypoints(m))
+    waypoints::score(&w.finish(), config.fit(), None).map(|(m, _, _)| Score::Waypoints(m))
 }
 
 /// TUM trajectory text (`stamp x y z qx qy qz qw`), identity orientation: our metrics are
@@ -783,6 +822,11 @@ mod tests {
                     position: dir * speed * (t - 0.5),
                     orientation: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_game),
                     distance: 0.0,
+                    travel: Travel {
+                        seconds: t - 0.5,
+                        speed_sq: speed * speed * (t - 0.5),
+                    },
+                    angular_velocity: Vector3::zeros(),
                 }
             })
             .collect()
@@ -845,7 +889,15 @@ mod tests {
         // behind: the error in the window frame is (cos 0.5, -sin 0.5) = (0.878, -0.479) m/s.
         let mut scorer =
             Scorer::with_ground_truth(&EvalConfig::default(), 0.05, straight_gt(120.0, 1.0), false)
-                .with_velocity_std(Some(0.5));
+                .with_error_model(Some(ErrorModel {
+                    twist_std: 0.5,
+                    drift: DriftModel {
+                        rate: 0.5 * 0.5 * 0.05,
+                        speed: 0.0,
+                    },
+                    yaw_drift: None,
+                    interval_s: 0.05,
+                }));
         for e in &estimates(119.0, 0.0) {
             scorer.estimate(e);
         }
@@ -856,10 +908,15 @@ mod tests {
         assert_eq!(m.within_std(), 0.5);
         assert_eq!(m.twist_coverage.share(2), 1.0);
         assert!(m.windows > 2000);
-        // Over h seconds the estimate drifts h m along x, against an integrated deviation of
-        // 0.5 sqrt(0.05 h) per axis: y within it, x not; NEES h^2 / (0.0125 h) = 80 h.
-        for (c, h) in m.position_coverage.iter().zip(HORIZONS_S) {
+        // Over h seconds the estimate drifts h m along x, against a modelled deviation of
+        // 0.5 sqrt(0.05 h) per axis (the messages as independent): y within it, x not; NEES
+        // h^2 / (0.0125 h) = 80 h. The heading never changes.
+        for ((c, y), h) in m.position_coverage.iter().zip(&m.yaw_drift).zip(HORIZONS_S) {
             assert!(c.errors > 1000, "{h} s: {c:?}");
+            assert!(
+                y.pairs == c.errors && y.rate().abs() < 1e-12,
+                "{h} s: {y:?}"
+            );
             assert_eq!(c.share(1), 0.5);
             assert!(
                 (c.mean() / (80.0 * h) - 1.0).abs() < 1e-6,

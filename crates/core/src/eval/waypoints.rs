@@ -18,8 +18,11 @@ use std::collections::VecDeque;
 use nalgebra::{Rotation2, Vector2};
 use serde::Serialize;
 
+use super::calibration::{Coverage, DriftPair, HORIZONS_S};
 use super::{EvalError, Frame, GtPose};
+use crate::integrate::Travel;
 use crate::pipeline::Estimate;
+use crate::uncertainty::ErrorModel;
 
 /// Ground truth whose poses lie further apart than this (in the median) is waypoints, s.
 pub const SPARSE_GAP_S: f64 = 1.0;
@@ -54,6 +57,9 @@ pub struct WaypointMetrics {
     pub fixes: usize,
     /// Seconds from the first to the last scored fix.
     pub duration: f64,
+    /// The drift from fix to fix over each of [`HORIZONS_S`] against the error model's claim
+    /// (empty when not given one).
+    pub position_coverage: [Coverage; HORIZONS_S.len()],
 }
 
 /// A fix beside the estimate at its stamp.
@@ -61,9 +67,11 @@ pub struct WaypointMetrics {
 pub struct Fix {
     pub stamp_ns: i64,
     pub truth: Vector2<f64>,
-    /// Estimated position (odometry frame) and path length so far, at the fix's stamp.
+    /// Estimated position (odometry frame), path length and motion integrated so far, at the
+    /// fix's stamp.
     pub estimate: Vector2<f64>,
     pub distance: f64,
+    pub travel: Travel,
 }
 
 /// The yaw that turns each `a` onto its `b` in least squares: atan2(sum a x b, sum a . b).
@@ -84,8 +92,39 @@ pub struct Fit {
     pub distance: f64,
 }
 
-/// Scores fixes in stamp order; the frames are the fixes with the first-legs alignment applied.
-pub fn score(fixes: &[Fix], fit: Fit) -> Result<(WaypointMetrics, Vec<Frame>), EvalError> {
+/// A fix's drift pairs end at most this many horizons after it: a pause in the fixes must not
+/// pass for the horizon.
+const HORIZON_SLACK: f64 = 1.5;
+
+/// The drift from each fix to the first fix a horizon or more later, with the whole-walk yaw
+/// (the heading's error is the yaw model's, not the drift's).
+fn drift_pairs(fixes: &[Fix], walk: Rotation2<f64>) -> Vec<DriftPair> {
+    let seconds = |a: &Fix, b: &Fix| (b.stamp_ns - a.stamp_ns) as f64 * 1e-9;
+    let mut pairs = Vec::new();
+    for (horizon, &h) in HORIZONS_S.iter().enumerate() {
+        for (i, a) in fixes.iter().enumerate() {
+            let Some(b) = fixes[i + 1..].iter().find(|b| seconds(a, b) >= h) else {
+                break;
+            };
+            if seconds(a, b) <= HORIZON_SLACK * h {
+                pairs.push(DriftPair {
+                    horizon,
+                    travel: b.travel - a.travel,
+                    drift: walk * (b.estimate - a.estimate) - (b.truth - a.truth),
+                });
+            }
+        }
+    }
+    pairs
+}
+
+/// A walk's scores at its fixes, the fixes as frames (with the first-legs alignment) and the
+/// drift pairs between them.
+pub type Scored = (WaypointMetrics, Vec<Frame>, Vec<DriftPair>);
+
+/// Scores fixes in stamp order; `model`, when given, is what the position drift is scored
+/// against.
+pub fn score(fixes: &[Fix], fit: Fit, model: Option<&ErrorModel>) -> Result<Scored, EvalError> {
     let (Some(first), Some(last)) = (fixes.first(), fixes.last()) else {
         return Err(EvalError::FewFixes(0));
     };
@@ -121,6 +160,13 @@ pub fn score(fixes: &[Fix], fit: Fit) -> Result<(WaypointMetrics, Vec<Frame>), E
         .map(|w| (w[1].truth - w[0].truth).norm())
         .sum();
     let length = last.distance - first.distance;
+    let pairs = drift_pairs(fixes, walk);
+    let mut position_coverage = [Coverage::default(); HORIZONS_S.len()];
+    if let Some(m) = model {
+        for p in &pairs {
+            position_coverage[p.horizon].add_position(p.drift, m.drift.variance(p.travel).sqrt());
+        }
+    }
     let frames = fixes
         .iter()
         .map(|f| {
@@ -129,6 +175,8 @@ pub fn score(fixes: &[Fix], fit: Fit) -> Result<(WaypointMetrics, Vec<Frame>), E
                 stamp_ns: f.stamp_ns,
                 estimate: early * e + first.truth,
                 truth: f.truth,
+                travel: f.travel,
+                heading: f64::NAN,
             }
         })
         .collect();
@@ -144,31 +192,45 @@ pub fn score(fixes: &[Fix], fit: Fit) -> Result<(WaypointMetrics, Vec<Frame>), E
             gt_length,
             fixes: fixes.len(),
             duration: (last.stamp_ns - first.stamp_ns) as f64 * 1e-9,
+            position_coverage,
         },
         frames,
+        pairs,
     ))
 }
 
-/// The estimate's position and path length at `t`, between two estimates.
-fn interpolate(a: &Estimate, b: &Estimate, t: i64) -> (Vector2<f64>, f64) {
+/// Where the estimate stands at a fix.
+type Place = (Vector2<f64>, f64, Travel);
+
+/// The estimate's position, path length and motion integrated at `t`, between two estimates.
+fn interpolate(a: &Estimate, b: &Estimate, t: i64) -> Place {
     let span = (b.stamp_ns - a.stamp_ns) as f64;
     let f = if span > 0.0 {
         (t - a.stamp_ns) as f64 / span
     } else {
         0.0
     };
+    let more = b.travel - a.travel;
     (
         a.position.lerp(&b.position, f),
         a.distance + (b.distance - a.distance) * f,
+        Travel {
+            seconds: a.travel.seconds + more.seconds * f,
+            speed_sq: a.travel.speed_sq + more.speed_sq * f,
+        },
     )
 }
 
 /// `e` carried to `t` at its own velocity.
-fn extrapolate(e: &Estimate, t: i64) -> (Vector2<f64>, f64) {
+fn extrapolate(e: &Estimate, t: i64) -> Place {
     let dt = (t - e.stamp_ns) as f64 * 1e-9;
     (
         e.position + e.velocity * dt,
         e.distance + e.velocity.norm() * dt,
+        Travel {
+            seconds: e.travel.seconds + dt,
+            speed_sq: e.travel.speed_sq + e.velocity.norm_squared() * dt,
+        },
     )
 }
 
@@ -266,7 +328,7 @@ impl Waypoints {
 
     /// Records the fix at `t` with the estimate's position and path length there; the first of
     /// a stamp wins.
-    fn insert(&mut self, t: i64, truth: Vector2<f64>, (estimate, distance): (Vector2<f64>, f64)) {
+    fn insert(&mut self, t: i64, truth: Vector2<f64>, (estimate, distance, travel): Place) {
         let i = self.fixes.partition_point(|f| f.stamp_ns < t);
         if self.fixes.get(i).is_none_or(|f| f.stamp_ns != t) {
             self.fixes.insert(
@@ -276,6 +338,7 @@ impl Waypoints {
                     truth,
                     estimate,
                     distance,
+                    travel,
                 },
             );
         }
@@ -331,13 +394,18 @@ mod tests {
     fn estimates(yaw: f64, offset: Vector2<f64>, scale: f64) -> Vec<Estimate> {
         let r = Rotation2::new(yaw);
         let mut distance = 0.0;
+        let mut travel = Travel::default();
         let mut last: Option<Vector2<f64>> = None;
         (10..=470)
             .map(|k| {
                 let t = k as f64 * 0.05;
                 let p = r * (truth_at(t) * scale) + offset;
                 let v = r * (truth_at(t + 0.05) - truth_at(t - 0.05)) * (scale / 0.1);
-                distance += last.map_or(0.0, |l| (p - l).norm());
+                if let Some(l) = last {
+                    distance += (p - l).norm();
+                    travel.seconds += 0.05;
+                    travel.speed_sq += v.norm_squared() * 0.05;
+                }
                 last = Some(p);
                 Estimate {
                     stamp_ns: k * 50_000_000,
@@ -347,6 +415,8 @@ mod tests {
                     position: p,
                     orientation: UnitQuaternion::identity(),
                     distance,
+                    travel,
+                    angular_velocity: Vector3::zeros(),
                 }
             })
             .collect()
@@ -385,7 +455,7 @@ mod tests {
         // The first fix 0.5 s before the first estimate and the last 0.5 s after the last one
         // are placed by extrapolation.
         assert_eq!(fixes.len(), FIX_TIMES.len());
-        let (m, frames) = score(&fixes, FIT).unwrap();
+        let (m, frames, _) = score(&fixes, FIT, None).unwrap();
         assert!(
             m.ate < 1e-9 && m.ate_walk < 1e-9 && m.leg_error < 1e-9,
             "{m:?}"
@@ -403,13 +473,43 @@ mod tests {
         // At 0.8 of the true scale every relative vector is 0.8 times the truth, whatever the
         // yaw: leg i misses 0.2 of its length, and fix i 0.2 of its distance from the first.
         let run = estimates(-1.0, Vector2::new(5.0, 5.0), 0.8);
-        let (m, _) = score(&streamed(&run), FIT).unwrap();
+        let (m, _, _) = score(&streamed(&run), FIT, None).unwrap();
         assert!((m.distance_ratio - 0.8).abs() < 1e-9, "{m:?}");
         let rel: Vec<f64> = FIX_TIMES.iter().map(|&t| truth_at(t).norm()).collect();
         let ate = (rel.iter().map(|d| (0.2 * d).powi(2)).sum::<f64>() / 6.0).sqrt();
         assert!((m.ate - ate).abs() < 1e-9 && (m.ate_walk - ate).abs() < 1e-9);
         // Legs of 5, 5, 5, 10 and 5 m.
         assert!((m.leg_error - 0.2 * 30.0 / 5.0).abs() < 1e-9, "{m:?}");
+    }
+
+    #[test]
+    fn the_drift_between_fixes_a_horizon_apart_is_scored_against_the_model() {
+        let fixes = streamed(&estimates(-1.0, Vector2::new(5.0, 5.0), 0.8));
+        let model = ErrorModel {
+            twist_std: 0.3,
+            drift: crate::uncertainty::Drift {
+                rate: 0.01,
+                speed: 0.05,
+            },
+            yaw_drift: None,
+            interval_s: 0.05,
+        };
+        let (m, _, pairs) = score(&fixes, FIT, Some(&model)).unwrap();
+        // 10 s on: 0 -> 12, 8 -> 20 and 12 -> 24 s (4 -> 20 s is over 1.5 horizons); the walk
+        // lasts 24 s, so nothing 30 s on.
+        assert_eq!(pairs.len(), 3, "{pairs:?}");
+        assert!(pairs.iter().all(|p| p.horizon == 0));
+        // At 0.8 of the scale, the drift is a fifth of the true displacement, backwards.
+        let (a, b) = (&fixes[0], &fixes[3]);
+        let want = -0.2 * (b.truth - a.truth);
+        assert!((pairs[0].drift - want).norm() < 1e-6, "{:?}", pairs[0]);
+        assert!(
+            (pairs[0].travel.seconds - 12.0).abs() < 1e-9,
+            "{:?}",
+            pairs[0]
+        );
+        assert_eq!(m.position_coverage[0].errors, 3);
+        assert_eq!(m.position_coverage[1].errors, 0);
     }
 
     #[test]
@@ -421,7 +521,7 @@ mod tests {
         for f in &mut fixes[1..3] {
             f.estimate = Rotation2::new(0.1) * (f.estimate - origin) + origin;
         }
-        let (m, frames) = score(&fixes, FIT).unwrap();
+        let (m, frames, _) = score(&fixes, FIT, None).unwrap();
         // After turning back 0.1 rad, the later fixes sit 2 sin(0.05) |p| from the truth.
         let expected: f64 = fixes[3..]
             .iter()
@@ -451,15 +551,16 @@ mod tests {
             f.truth = origin.0 + Vector2::new(1.0, 0.0);
             f.estimate = origin.1 + turn * (Vector2::new(1.0, 0.0) + wrong);
         }
-        let (m, _) = score(&fixes, FIT).unwrap();
+        let (m, _, _) = score(&fixes, FIT, None).unwrap();
         // Fix 3 (10, 5) is 11.2 m out; fix 2 is 1 m out.
         assert_eq!(m.fitted, 3);
-        let (strict, _) = score(
+        let (strict, _, _) = score(
             &fixes,
             Fit {
                 legs: 2,
                 distance: 0.0,
             },
+            None,
         )
         .unwrap();
         assert_eq!(strict.fitted, 2);
@@ -469,7 +570,7 @@ mod tests {
     #[test]
     fn standing_still_scores_the_distance_from_the_first_fix() {
         let run = estimates(0.0, Vector2::new(1.0, 1.0), 0.0);
-        let (m, _) = score(&streamed(&run), FIT).unwrap();
+        let (m, _, _) = score(&streamed(&run), FIT, None).unwrap();
         let rel: Vec<f64> = FIX_TIMES.iter().map(|&t| truth_at(t).norm()).collect();
         let ate = (rel.iter().map(|d| d * d).sum::<f64>() / 6.0).sqrt();
         assert!(
@@ -491,13 +592,13 @@ mod tests {
         }
         let fixes = w.finish();
         assert_eq!(fixes.len(), 4);
-        assert!(score(&fixes, FIT).unwrap().0.ate < 1e-9);
+        assert!(score(&fixes, FIT, None).unwrap().0.ate < 1e-9);
         // A 60 Hz track is dense.
         let mut dense = Waypoints::default();
         for k in 0..100 {
             dense.ground_truth(&fix(k as f64 / 60.0));
         }
         assert!(!dense.sparse() && dense.surely_dense());
-        assert_eq!(score(&[], FIT).unwrap_err(), EvalError::FewFixes(0));
+        assert_eq!(score(&[], FIT, None).unwrap_err(), EvalError::FewFixes(0));
     }
 }

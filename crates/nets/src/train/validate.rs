@@ -126,6 +126,7 @@ pub(super) fn validate(
             std_x: 0.0,
             std_y: 0.0,
             windows: 0,
+            drift: None,
         },
         VelocityError::from,
     );
