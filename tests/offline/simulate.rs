@@ -216,6 +216,19 @@ fn the_readme_main_command_scores_every_method_on_the_real_walk() {
     for label in ["ATE (m)", "RTE / leg error (m)", "ronin-resnet"] {
         assert!(boxes.contains(label), "box plots lack {label:?}");
     }
+    // The fixes 10 and 30 s apart against each method's error model, as a table and a plot.
+    assert!(text.contains("position calibration"), "{text}");
+    let calibration = std::fs::read_to_string(plots.join("calibration.svg")).expect("calibration");
+    for label in [
+        "position within 1 std, waypoint fixes",
+        "68 %: calibrated",
+        "res2net-cbam",
+    ] {
+        assert!(
+            calibration.contains(label),
+            "calibration plot lacks {label:?}"
+        );
+    }
 }
 
 #[test]
