@@ -27,11 +27,11 @@ use smol::stream::StreamExt;
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
-use crate::output::Outputs;
+use crate::output::{Outputs, error_model};
 use crate::params::{DEFAULT_NODE_NAME, Params};
 use crate::pipeline::{Counters, Estimate, Outcome, Pipeline};
 use crate::ros_args::RosArgs;
-use crate::uncertainty::{ErrorModel, NoMeasuredError};
+use crate::uncertainty::NoMeasuredError;
 use diagnostics::{Diagnostics, Thresholds, Totals};
 use environment::{DiscoveryRange, Environment, EnvironmentError};
 use latency::Latency;
@@ -187,7 +187,7 @@ pub fn run(
     // Before the weights load: compiling them uses the pool too, and fixes its size.
     size_threads(params.node.threads);
     let source = params.source(&params.method.into())?;
-    let model = ErrorModel::of(
+    let model = error_model(
         source.as_ref(),
         &params.output,
         params.pipeline.interval_s(),

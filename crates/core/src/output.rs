@@ -10,7 +10,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::msgs;
 use crate::pipeline::Estimate;
-use crate::uncertainty::ErrorModel;
+use crate::uncertainty::{ErrorModel, NoMeasuredError};
+use crate::velocity::{VelocitySource, measured_yaw_drift};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -67,6 +68,21 @@ fn pose(e: &Estimate) -> msgs::Pose {
         },
         orientation: msgs::Quaternion::from(&e.orientation),
     }
+}
+
+/// The error model the odometry of `source` reports, as `config` and the estimates' spacing
+/// `interval_s` set it.
+pub fn error_model(
+    source: &dyn VelocitySource,
+    config: &OutputConfig,
+    interval_s: f64,
+) -> Result<ErrorModel, NoMeasuredError> {
+    ErrorModel::new(
+        source.measured_error(),
+        config.velocity_std,
+        interval_s,
+        measured_yaw_drift(),
+    )
 }
 
 /// The covariances come from `model` ([`ErrorModel`]) and the motion integrated so far. The

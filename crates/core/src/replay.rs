@@ -14,10 +14,10 @@ use crate::bag::{
 use crate::eval::{EvalConfig, EvalError, Scored, Scorer};
 use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
-use crate::output::{OutputConfig, Outputs};
+use crate::output::{OutputConfig, Outputs, error_model};
 use crate::perturb::{Perturbation, Perturber};
 use crate::pipeline::{Counters, Estimate, Pipeline, PipelineConfig};
-use crate::uncertainty::{ErrorModel, NoMeasuredError};
+use crate::uncertainty::NoMeasuredError;
 use crate::velocity::{MethodSpec, VelocitySource};
 
 #[derive(Debug, thiserror::Error)]
@@ -303,8 +303,7 @@ pub fn replay(
     // The output bag carries the first method, with that method's covariance.
     let out = match (output, setup.sources.first()) {
         (Some(o), Some((_, source))) => {
-            let model =
-                ErrorModel::of(source.as_ref(), &setup.output, setup.pipeline.interval_s())?;
+            let model = error_model(source.as_ref(), &setup.output, setup.pipeline.interval_s())?;
             let outputs = Outputs::new(&setup.output, model);
             Some(OutputBag::create(o, outputs, &topics.ground_truth)?)
         }
@@ -322,7 +321,7 @@ pub fn replay(
             .into_iter()
             .map(|(method, source)| {
                 // The error model the odometry of this source reports, to check it against.
-                let model = ErrorModel::of(source.as_ref(), &setup.output, interval_s).ok();
+                let model = error_model(source.as_ref(), &setup.output, interval_s).ok();
                 Lane {
                     method,
                     scorer: scored.then(|| {

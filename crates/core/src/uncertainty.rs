@@ -13,8 +13,21 @@
 use serde::{Deserialize, Serialize};
 
 use crate::integrate::Travel;
-use crate::output::OutputConfig;
-use crate::velocity::{VelocityError, VelocitySource, measured_yaw_drift};
+
+/// A source's error measured on validation bags: what the odometry's covariance is made from
+/// ([`ErrorModel`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VelocityError {
+    /// Window velocity error, m/s: its RMS over both axes and along each.
+    pub rmse: f64,
+    pub std_x: f64,
+    pub std_y: f64,
+    pub windows: usize,
+    /// How fast the integrated position error grows, measured over 30 and 60 s; `None` in
+    /// weights written before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<Drift>,
+}
 
 /// How fast the position error variance grows per axis: `rate + speed * |v|^2`, m^2/s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -76,21 +89,6 @@ impl ErrorModel {
             yaw_drift: yaw_drift.filter(|q| q.is_finite() && *q > 0.0),
             interval_s,
         })
-    }
-
-    /// The model the odometry of `source` reports, as `output` and the estimates' spacing
-    /// `interval_s` set it.
-    pub fn of(
-        source: &dyn VelocitySource,
-        output: &OutputConfig,
-        interval_s: f64,
-    ) -> Result<Self, NoMeasuredError> {
-        Self::new(
-            source.measured_error(),
-            output.velocity_std,
-            interval_s,
-            measured_yaw_drift(),
-        )
     }
 
     /// The linear twist variance per axis a message at `speed` carries (module doc), (m/s)^2.

@@ -11,22 +11,8 @@ use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 use crate::resample::Window;
-use crate::uncertainty::Drift;
 
-/// A source's error measured on validation bags: what the odometry's covariance is made from
-/// ([`crate::uncertainty::ErrorModel`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct VelocityError {
-    /// Window velocity error, m/s: its RMS over both axes and along each.
-    pub rmse: f64,
-    pub std_x: f64,
-    pub std_y: f64,
-    pub windows: usize,
-    /// How fast the integrated position error grows, measured over 30 and 60 s; `None` in
-    /// weights written before it was measured.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub drift: Option<Drift>,
-}
+pub use crate::uncertainty::VelocityError;
 
 /// The sources without weights have their error measured by `eval --velocity-error`, into this
 /// file (see its `command`); a network's is in its weights' `.json`.
