@@ -122,7 +122,7 @@ mod tests {
         assert_eq!(get("output.publish_tf"), ParameterValue::Boolean(false));
         assert_eq!(
             get("output.orientation_variance"),
-            ParameterValue::DoubleArray(vec![0.01, 0.01, 0.1])
+            ParameterValue::DoubleArray(vec![0.01, 0.01, 0.0])
         );
         assert_eq!(get("inference.yaw_ensemble"), ParameterValue::Integer(4));
         assert_eq!(

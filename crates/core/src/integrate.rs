@@ -11,7 +11,7 @@ pub struct Integrator {
 }
 
 /// How much motion has been integrated: what the position error grows with
-/// ([`crate::uncertainty::ErrorModel::position_variance`]).
+/// ([`crate::uncertainty::Drift::variance`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Travel {
     /// Seconds integrated.
