@@ -73,7 +73,8 @@ pub struct Common {
 pub struct ReplayArgs {
     /// rosbag2 directory or .mcap file.
     pub bag: PathBuf,
-    /// Velocity source: zero or pdr (default: the parameter file's `method`).
+    /// Velocity source: zero, pdr or a network, as `eval --method` names them, NETWORK@WEIGHTS
+    /// included (default: the parameter file's `method`).
     #[arg(long)]
     pub method: Option<String>,
     /// Output bag: a rosbag2 directory, or a bare MCAP file if it ends in .mcap.

@@ -47,9 +47,13 @@ impl Coverage {
         self.sum += (2.0 * std::f64::consts::PI * std * std).ln() + 0.5 * nees;
     }
 
-    /// A position drift against the deviation integrated over its horizon: adds its NEES.
+    /// A position drift against the deviation claimed over its horizon: adds its NEES. A
+    /// horizon over which nothing was integrated (a hole in the stream) claims nothing and is
+    /// not scored.
     pub fn add_position(&mut self, drift: Vector2<f64>, std: f64) {
-        self.sum += self.count(drift, std);
+        if std > 0.0 {
+            self.sum += self.count(drift, std);
+        }
     }
 
     /// Share of components within `k` (1, 2 or 3) deviations; NaN when none was scored.
@@ -99,7 +103,11 @@ pub fn fit_drift(sets: &[&[DriftPair]]) -> Option<Drift> {
     let groups: Vec<Vec<&DriftPair>> = sets
         .iter()
         .flat_map(|set| {
-            FITTED_HORIZONS.map(|h| set.iter().filter(|p| p.horizon == h).collect::<Vec<_>>())
+            FITTED_HORIZONS.map(|h| {
+                set.iter()
+                    .filter(|p| p.horizon == h && p.travel.seconds > 0.0)
+                    .collect::<Vec<_>>()
+            })
         })
         .filter(|g| !g.is_empty())
         .collect();
@@ -243,6 +251,9 @@ mod tests {
         assert!((position.mean() - 2.0).abs() < 0.05, "{}", position.mean());
         let nll = (2.0 * std::f64::consts::PI * std * std).ln() + 1.0;
         assert!((twist.mean() - nll).abs() < 0.03, "{}", twist.mean());
+        let mut nothing = Coverage::default();
+        nothing.add_position(Vector2::new(1.0, 0.0), 0.0);
+        assert_eq!(nothing, Coverage::default());
         let mut pooled = Coverage::default();
         pooled.merge(&twist);
         pooled.merge(&twist);
