@@ -21,7 +21,7 @@ Three covariances of the same messages:
 All three share the published yaw variance, so they differ in the twist alone.
 
 Usage: fusion_check.py --constant-std S [--fuse-every 30] [--fix-std 0.5] [--json OUT] BAG...
-Prints one table; --json writes the figures.
+Prints one table; --json writes the figures (`-`: to stdout, the table then to stderr).
 """
 import argparse
 import json
@@ -176,12 +176,15 @@ def main():
     scale = math.exp(0.5 * (lo + hi))
     out["oracle"] = summary(all_runs(lambda m: constant * scale))
     out["oracle"]["scale"] = scale
-    print(f"{len(data)} bags, one fix fused every {args.fuse_every:.0f} s, fix std {args.fix_std} m")
-    print(f"{'covariance':<12} {'fixes':>6} {'mean error m':>13} {'mean NEES':>10} {'within 68 %':>12}")
+    table = sys.stderr if args.json == "-" else sys.stdout
+    print(f"{len(data)} bags, one fix fused every {args.fuse_every:.0f} s, fix std {args.fix_std} m", file=table)
+    print(f"{'covariance':<12} {'fixes':>6} {'mean error m':>13} {'mean NEES':>10} {'within 68 %':>12}", file=table)
     for k, v in out.items():
-        print(f"{k:<12} {v['fixes']:>6} {v['mean_error_m']:>13.3f} {v['mean_nees']:>10.2f} {100 * v['within_68']:>11.1f}%")
-    print(f"oracle scale of the constant variance: {scale:.1f}")
-    if args.json:
+        print(f"{k:<12} {v['fixes']:>6} {v['mean_error_m']:>13.3f} {v['mean_nees']:>10.2f} {100 * v['within_68']:>11.1f}%", file=table)
+    print(f"oracle scale of the constant variance: {scale:.1f}", file=table)
+    if args.json == "-":
+        print(json.dumps(out))
+    elif args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
 
 

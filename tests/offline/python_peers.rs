@@ -138,24 +138,17 @@ fn an_ekf_fusing_the_twist_with_sparse_fixes_trusts_the_published_covariance() {
         bags.push(out.to_str().unwrap().to_string());
     }
     assert_eq!(bags.len(), 19);
-    let json = dir.path().join("fusion.json");
     // The constant: ronin-resnet's window error s, the twist deviation it published before.
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/fusion_check.py");
     let mut args = vec![
-        script.to_str().unwrap().to_string(),
-        "--constant-std".into(),
-        "0.462".into(),
-        "--json".into(),
-        json.to_str().unwrap().into(),
+        script.to_str().unwrap(),
+        "--constant-std",
+        "0.462",
+        "--json",
+        "-",
     ];
-    args.extend(bags);
-    let out = Command::new(common::python()).args(&args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let j = common::read_json(&json);
+    args.extend(bags.iter().map(String::as_str));
+    let j = python(&args);
     let (published, constant) = (&j["published"], &j["constant"]);
     assert!(published["fixes"].as_u64().unwrap() > 40, "{j}");
     let error = |c: &serde_json::Value| c["mean_error_m"].as_f64().unwrap();
