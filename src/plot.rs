@@ -226,12 +226,13 @@ pub fn box_plots(rows: &[Row], path: &Path) -> Result<(), PlotError> {
 }
 
 /// `calibration.svg`: per kind of ground truth, each method's share of drift components within
-/// its modelled deviation over each horizon, against the 68 % a calibrated covariance gives.
+/// its modelled deviation over each horizon, against the 68 % a calibrated covariance gives; and
+/// the share of window velocity errors (dense bags) within 1, 2 and 3 of the deviations
+/// `velocity` publishes, against a Gaussian's.
 pub fn calibration(rows: &[Row], path: &Path) -> Result<(), PlotError> {
-    let err = plot_error(path);
-    let root = SVGBackend::new(path, (1200, 480)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let panels = root.split_evenly((1, 2));
+    let root = SVGBackend::new(path, (1800, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path)(&e))?;
+    let panels = root.split_evenly((1, 3));
     let dense = |s: &Score| s.dense().is_some();
     let kinds = [("dense ground truth", true), ("waypoint fixes", false)];
     let (first, last) = (HORIZONS_S[0], HORIZONS_S[HORIZONS_S.len() - 1]);
@@ -241,41 +242,99 @@ pub fn calibration(rows: &[Row], path: &Path) -> Result<(), PlotError> {
             .filter(|r| dense(&r.metrics) == is_dense)
             .cloned()
             .collect();
+        let lines = report::methods(&kind)
+            .into_iter()
+            .map(|method| {
+                let points = report::pooled_position(&kind, method).map_or(vec![], |coverage| {
+                    HORIZONS_S
+                        .iter()
+                        .zip(&coverage)
+                        .filter(|(_, c)| c.errors > 0)
+                        .map(|(&h, c)| (h, c.share(1) * 100.0))
+                        .collect()
+                });
+                (method, points)
+            })
+            .collect();
+        let panel = Panel {
+            caption: format!("position within 1 std, {title}"),
+            x_desc: "horizon (s)",
+            y_desc: "within 1 std (%)",
+            x: first * 0.8..last * 1.05,
+            y: 0.0..100.0,
+            reference: (
+                "68 %: calibrated",
+                vec![(first * 0.8, 68.27), (last * 1.05, 68.27)],
+            ),
+        };
+        panel.draw(area, lines, path)?;
+    }
+    let lines = report::methods(rows)
+        .into_iter()
+        .map(|method| {
+            let points = report::pooled(rows, method)
+                .filter(|p| p.twist.components > 0)
+                .map_or(vec![], |p| {
+                    (1..=3)
+                        .map(|k| (k as f64, p.twist.share(k) * 100.0))
+                        .collect()
+                });
+            (method, points)
+        })
+        .collect();
+    let panel = Panel {
+        caption: "velocity within k std, dense ground truth".into(),
+        x_desc: "k (std)",
+        y_desc: "within k std (%)",
+        x: 0.8..3.2,
+        y: 50.0..100.0,
+        reference: ("Gaussian", vec![(1.0, 68.27), (2.0, 95.45), (3.0, 99.73)]),
+    };
+    panel.draw(&panels[2], lines, path)?;
+    root.present().map_err(|e| plot_error(path)(&e))
+}
+
+/// One coverage chart: a line a method against a calibrated reference.
+struct Panel {
+    caption: String,
+    x_desc: &'static str,
+    y_desc: &'static str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    reference: (&'static str, Vec<(f64, f64)>),
+}
+
+impl Panel {
+    fn draw(
+        self,
+        area: &DrawingArea<SVGBackend<'_>, Shift>,
+        lines: Vec<(&str, Vec<(f64, f64)>)>,
+        path: &Path,
+    ) -> Result<(), PlotError> {
+        let err = plot_error(path);
         let mut chart = ChartBuilder::on(area)
-            .caption(
-                format!("position within 1 std, {title}"),
-                ("sans-serif", 20),
-            )
+            .caption(self.caption, ("sans-serif", 20))
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(first * 0.8..last * 1.05, 0f64..100f64)
+            .build_cartesian_2d(self.x, self.y)
             .map_err(|e| err(&e))?;
         chart
             .configure_mesh()
-            .x_desc("horizon (s)")
-            .y_desc("within 1 std (%)")
+            .x_desc(self.x_desc)
+            .y_desc(self.y_desc)
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(|e| err(&e))?;
         chart
-            .draw_series(LineSeries::new(
-                [(first * 0.8, 68.27), (last * 1.05, 68.27)],
-                BLACK.stroke_width(1),
-            ))
+            .draw_series(LineSeries::new(self.reference.1, BLACK.stroke_width(1)))
             .map_err(|e| err(&e))?
-            .label("68 %: calibrated")
+            .label(self.reference.0)
             .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
-        for (i, method) in report::methods(&kind).into_iter().enumerate() {
-            let Some(coverage) = report::pooled_position(&kind, method) else {
+        for (i, (method, points)) in lines.into_iter().enumerate() {
+            if points.is_empty() {
                 continue;
-            };
-            let points: Vec<(f64, f64)> = HORIZONS_S
-                .iter()
-                .zip(&coverage)
-                .filter(|(_, c)| c.errors > 0)
-                .map(|(&h, c)| (h, c.share(1) * 100.0))
-                .collect();
+            }
             let style = colour(i).stroke_width(2);
             chart
                 .draw_series(LineSeries::new(points.clone(), style))
@@ -290,12 +349,14 @@ pub fn calibration(rows: &[Row], path: &Path) -> Result<(), PlotError> {
                 )
                 .map_err(|e| err(&e))?;
         }
+        // Low, below where shares near a calibrated 68 % and over run.
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
             .background_style(WHITE.mix(0.8))
             .border_style(RGBColor(200, 200, 200))
             .draw()
             .map_err(|e| err(&e))?;
+        Ok(())
     }
-    root.present().map_err(|e| err(&e))
 }

@@ -205,6 +205,7 @@ fn score(
             Score::Dense(_) => kept.dense.extend(e.pairs),
             Score::Waypoints(_) => kept.waypoints.extend(e.pairs),
         }
+        kept.windows.extend(e.windows);
         rows.push(Row {
             bag: result.bag.clone(),
             method: method.clone(),

@@ -82,6 +82,7 @@ pub struct Names {
     pub namespace: String,
     pub imu: String,
     pub odom: String,
+    pub velocity: String,
     pub path: String,
     pub tf: String,
     pub diagnostics: String,
@@ -107,6 +108,7 @@ impl Names {
             namespace: namespace.clone(),
             imu: topic("imu/data"),
             odom: topic("odom"),
+            velocity: topic("velocity"),
             path: topic("path"),
             tf: topic("/tf"),
             diagnostics: topic("/diagnostics"),
@@ -124,6 +126,7 @@ fn ros_name(name: &str) -> Result<Name, NodeError> {
 /// Publishers of the node's outputs; a failed write is logged and counted, never fatal.
 struct Publishers {
     odom: Publisher<msgs::Odometry>,
+    velocity: Publisher<msgs::TwistWithCovarianceStamped>,
     path: Publisher<msgs::Path>,
     tf: Option<Publisher<msgs::TfMessage>>,
     diagnostics: Publisher<msgs::DiagnosticArray>,
@@ -138,6 +141,10 @@ impl Publishers {
                 stats.publish_errors += 1;
                 warn!("odom not published: {err:?}");
             }
+        }
+        if let Err(err) = self.velocity.publish(p.velocity) {
+            stats.publish_errors += 1;
+            warn!("velocity not published: {err:?}");
         }
         if let Some(path) = p.path {
             self.publish_path(path, stats);
@@ -202,7 +209,7 @@ pub fn run(
     let spinner = node.spinner()?;
     let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
     info!(
-        "{} on domain {} ({:?}, {}): {} ({}) -> {}, {}; method {}{}, twist std {:.3} m/s, \
+        "{} on domain {} ({:?}, {}): {} ({}) -> {}, {}, {}; method {}{}, window error {}, \
          position drift {:.4} m^2/s + {:.4} s * speed^2",
         node.fully_qualified_name(),
         env.domain_id,
@@ -216,13 +223,20 @@ pub fn run(
         names.imu,
         msgs::Imu::TYPE_NAME,
         names.odom,
+        names.velocity,
         names.path,
         params.method,
         params
             .weights
             .of(&params.method.into())
             .map_or(String::new(), |w| format!(" ({})", w.display())),
-        outputs.model().twist_std,
+        outputs.model().window.map_or_else(
+            || format!("{:.3} m/s", outputs.model().twist_std),
+            |w| format!(
+                "sqrt({:.3}^2 + ({:.3} v)^2 + ({:.2} spread)^2) m/s",
+                w.floor, w.speed, w.spread
+            )
+        ),
         outputs.model().drift.rate,
         outputs.model().drift.speed,
     );
@@ -315,6 +329,11 @@ fn endpoints(
         reliable(node_config.odom_queue_depth),
         dds_type::<msgs::Odometry>(),
     )?;
+    let (velocity_topic, velocity_qos) = publisher(
+        &names.velocity,
+        reliable(node_config.odom_queue_depth),
+        dds_type::<msgs::TwistWithCovarianceStamped>(),
+    )?;
     let (path_topic, path_qos) = publisher(&names.path, reliable(2), dds_type::<msgs::Path>())?;
     let (diagnostics_topic, diagnostics_qos) = publisher(
         &names.diagnostics,
@@ -329,6 +348,7 @@ fn endpoints(
     };
     let publishers = Publishers {
         odom: node.create_publisher(&odom_topic, Some(odom_qos))?,
+        velocity: node.create_publisher(&velocity_topic, Some(velocity_qos))?,
         path: node.create_publisher(&path_topic, Some(path_qos))?,
         tf,
         diagnostics: node.create_publisher(&diagnostics_topic, Some(diagnostics_qos))?,
@@ -610,6 +630,7 @@ mod tests {
         assert_eq!(n.namespace, "/walker");
         assert_eq!(n.imu, "/phone/imu");
         assert_eq!(n.odom, "/walker/odom");
+        assert_eq!(n.velocity, "/walker/velocity");
         assert_eq!(n.path, "/walker/trail");
         assert_eq!(n.tf, "/tf", "tf stays global");
     }

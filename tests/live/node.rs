@@ -67,23 +67,23 @@ fn python_peer(domain: u32, script: &str, args: &[&str]) -> std::process::Output
         .expect("run the python peer")
 }
 
-fn odometry_in(bag: &Path) -> Vec<msgs::Odometry> {
+fn messages_in<M: RosMessage>(bag: &Path, topic: &str) -> Vec<M> {
     let bag = Bag::open(bag).unwrap();
     bag.messages()
         .map(|m| m.unwrap())
-        .filter(|m| m.topic() == "/odom")
-        .map(|m| msgs::Odometry::from_cdr(&m.data).unwrap())
+        .filter(|m| m.topic() == topic)
+        .map(|m| M::from_cdr(&m.data).unwrap())
         .collect()
 }
 
-/// What `replay BAG ARGS --out` writes on `/odom`.
-fn replayed_odometry(dir: &Path, bag: &str, args: &[&str]) -> Vec<msgs::Odometry> {
+/// The bag `replay BAG ARGS --out` writes.
+fn replayed(dir: &Path, bag: &str, args: &[&str]) -> std::path::PathBuf {
     let out_bag = dir.join("replayed");
     let out = out_bag.to_str().unwrap();
     let mut all = vec!["replay", bag, "--out", out];
     all.extend_from_slice(args);
     common::run_ok(&all);
-    odometry_in(&out_bag)
+    out_bag
 }
 
 /// Runs a Python peer beside the node (started with `node_args`) in `domain`, then stops the
@@ -122,7 +122,8 @@ fn rclpy_peer_receives_what_replay_writes() {
     let bag = common::val_bags()[0].clone();
     let bag_s = bag.to_str().unwrap();
     // The node runs one window per network call; so does this replay.
-    let expected = replayed_odometry(dir.path(), bag_s, &["--batch", "1"]);
+    let replay = replayed(dir.path(), bag_s, &["--batch", "1"]);
+    let expected: Vec<msgs::Odometry> = messages_in(&replay, "/odom");
     let (seen, log, exit_seconds) = exchange(61, &[], "ros_peer.py", &["--bag", bag_s]);
     assert!(exit_seconds < 2.0, "exit took {exit_seconds:.2} s");
     let odom = seen["odom"].as_array().unwrap();
@@ -161,6 +162,18 @@ fn rclpy_peer_receives_what_replay_writes() {
     }
     let stamps: Vec<i64> = odom.iter().map(|o| o["stamp"].as_i64().unwrap()).collect();
     assert!(stamps.windows(2).all(|w| w[1] > w[0]), "stamps increase");
+    // Beside each, the estimate with its own error, as replay writes it.
+    let velocity = seen["velocity"].as_array().unwrap();
+    let expected: Vec<msgs::TwistWithCovarianceStamped> = messages_in(&replay, "/velocity");
+    assert_eq!(velocity.len(), expected.len());
+    assert_eq!(velocity.len(), odom.len());
+    for ((got, want), o) in velocity.iter().zip(&expected).zip(odom) {
+        assert_eq!(got["frame"], "base_link");
+        assert_eq!(got["stamp"], o["stamp"]);
+        assert_eq!(got["twist"], o["twist"]);
+        let (g, w) = (got["cov"].as_f64().unwrap(), want.twist.covariance[0]);
+        assert!(g > 0.0 && (g - w).abs() <= 1e-9 * w, "{g} vs {w}");
+    }
 
     // The last path ends where the odometry ends.
     let path = seen["paths"].as_array().unwrap().last().unwrap().clone();
@@ -182,6 +195,7 @@ fn rclpy_peer_receives_what_replay_writes() {
     for (topic, ty) in [
         ("/imu/data", "sensor_msgs/msg/Imu"),
         ("/odom", "nav_msgs/msg/Odometry"),
+        ("/velocity", "geometry_msgs/msg/TwistWithCovarianceStamped"),
         ("/path", "nav_msgs/msg/Path"),
     ] {
         assert_eq!(graph["topics"][topic][0], ty, "{topic}");
@@ -230,7 +244,8 @@ fn cyclone_dds_peer_exchanges_imu_and_odometry() {
     let dir = tempfile::tempdir().unwrap();
     let bag = common::val_bags()[2].clone();
     let bag_s = bag.to_str().unwrap();
-    let expected = replayed_odometry(dir.path(), bag_s, &["--method", "pdr"]);
+    let expected: Vec<msgs::Odometry> =
+        messages_in(&replayed(dir.path(), bag_s, &["--method", "pdr"]), "/odom");
     let (seen, _, _) = exchange(
         62,
         &["--method", "pdr"],

@@ -8,7 +8,9 @@ use inertial_odometry::bag::Bag;
 use inertial_odometry::bag::Topics;
 use inertial_odometry::dataset::Sequence;
 use inertial_odometry::eval::{EvalConfig, Evaluation, Metrics, evaluate};
-use inertial_odometry::msgs::{Odometry, Path as PathMsg, PoseStamped, RosMessage, TfMessage};
+use inertial_odometry::msgs::{
+    Odometry, Path as PathMsg, PoseStamped, RosMessage, TfMessage, TwistWithCovarianceStamped,
+};
 use inertial_odometry::params::Params;
 use inertial_odometry::pipeline::PipelineConfig;
 use inertial_odometry::replay::{OutputOptions, Scoring, replay};
@@ -57,6 +59,7 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
 
     let mut last_log = 0;
     let mut odoms = Vec::new();
+    let mut velocities = Vec::new();
     let mut last_path = None;
     for m in written.messages() {
         let m = m.unwrap();
@@ -68,6 +71,7 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
         last_log = m.log_time_ns;
         match m.topic() {
             "/odom" => odoms.push(Odometry::from_cdr(&m.data).unwrap()),
+            "/velocity" => velocities.push(TwistWithCovarianceStamped::from_cdr(&m.data).unwrap()),
             "/path" => last_path = Some(PathMsg::from_cdr(&m.data).unwrap()),
             "/ground_truth/pose" => {
                 PoseStamped::from_cdr(&m.data).unwrap();
@@ -75,7 +79,13 @@ fn replay_writes_odometry_path_and_ground_truth_in_time_order() {
             other => panic!("unexpected topic {other}"),
         }
     }
-    for (o, e) in odoms.iter().zip(estimates) {
+    assert_eq!(velocities.len(), odoms.len());
+    for ((o, v), e) in odoms.iter().zip(&velocities).zip(estimates) {
+        // One estimate's own error beside it, smaller than the drift share odom carries.
+        assert_eq!(v.header.stamp, o.header.stamp);
+        assert_eq!(v.header.frame_id, "base_link");
+        assert_eq!(v.twist.twist, o.twist.twist);
+        assert!(v.twist.covariance[0] > 0.0 && v.twist.covariance[0] < o.twist.covariance[0]);
         assert_eq!(o.header.stamp.to_nanos(), e.stamp_ns);
         assert_eq!(o.header.frame_id, "odom");
         assert_eq!(o.child_frame_id, "base_link");
@@ -138,6 +148,7 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
         metrics: scored.score.dense().expect("a mocap track is dense"),
         frames: scored.frames,
         pairs: scored.pairs,
+        windows: scored.windows,
     };
     let whole = evaluate(estimates, &gt, &EvalConfig::default()).unwrap();
     // The replay also checks the twist deviation zero reports; the rest is the same scoring.
@@ -151,6 +162,7 @@ fn zero_method_velocity_error_is_the_ground_truth_speed() {
     assert_eq!(e.frames, whole.frames);
     assert_eq!(e.pairs, whole.pairs);
     assert!(!e.pairs.is_empty());
+    assert_eq!(e.windows, whole.windows);
     // Scored from the end of the settling time on.
     let settled = estimates[0].span_first_ns + EvalConfig::default().settle_ns();
     let mut sum = 0.0;

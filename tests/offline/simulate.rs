@@ -222,6 +222,7 @@ fn the_readme_main_command_scores_every_method_on_the_real_walk() {
     for label in [
         "position within 1 std, waypoint fixes",
         "68 %: calibrated",
+        "velocity within k std, dense ground truth",
         "res2net-cbam",
     ] {
         assert!(

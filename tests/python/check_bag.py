@@ -1,7 +1,7 @@
 """Opens a bag written by `inertial_odometry replay` with three independent readers.
 
 rosbags (AnyReader), Foxglove's mcap-ros2-support, and evo (`evo_traj bag2`) must each read every
-/odom, /path and ground-truth message. Prints one JSON line of what each reader saw.
+/odom, /velocity, /path and ground-truth message. Prints one JSON line of what each reader saw.
 Usage: check_bag.py BAGDIR
 """
 import json
@@ -25,6 +25,8 @@ with AnyReader([bag]) as reader:
         if conn.topic == "/odom":
             assert msg.header.frame_id == "odom" and msg.child_frame_id == "base_link"
             assert len(msg.twist.covariance) == 36
+        if conn.topic == "/velocity":
+            assert msg.header.frame_id == "base_link" and msg.twist.covariance[0] > 0
     seen["rosbags"] = rosbags_counts
     seen["rosbags_types"] = {c.topic: c.msgtype for c in reader.connections}
 

@@ -1,6 +1,6 @@
 """An rclpy peer of the inertial_odometry node, as a user's script would be.
 
-Plays a bag's /imu on /imu/data (the node's default input) at its recorded timing (raw CDR, as rosbag2 would), records /odom, /path and
+Plays a bag's /imu on /imu/data (the node's default input) at its recorded timing (raw CDR, as rosbag2 would), records /odom, /velocity, /path and
 /diagnostics, and reads the ROS graph and the node's parameters through rclpy. Writes what it saw
 as JSON.
 """
@@ -11,6 +11,7 @@ import sys
 import time
 
 import rclpy
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
@@ -103,6 +104,19 @@ def main():
             }
         )
 
+    velocities = []
+
+    def on_velocity(m):
+        t = m.twist.twist.linear
+        velocities.append(
+            {
+                "stamp": stamp_ns(m.header),
+                "frame": m.header.frame_id,
+                "twist": [t.x, t.y, t.z],
+                "cov": m.twist.covariance[0],
+            }
+        )
+
     def on_path(m):
         last_rx[0] = time.monotonic()
         paths.append(
@@ -133,6 +147,7 @@ def main():
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, reliable)
     node.create_subscription(Odometry, "/odom", on_odom, reliable)
+    node.create_subscription(TwistWithCovarianceStamped, "/velocity", on_velocity, reliable)
     node.create_subscription(Path, "/path", on_path, QoSProfile(depth=10))
 
     # Both directions matched before the first sample (volatile QoS loses what comes earlier).
@@ -229,6 +244,7 @@ def main():
                 "played_seconds": played,
                 "worst_lateness_seconds": late,
                 "odom": odoms,
+                "velocity": velocities,
                 "diagnostics": diagnostics,
                 "paths": paths,
                 "graph": graph,

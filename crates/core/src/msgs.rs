@@ -52,6 +52,10 @@ const DEFINITIONS: &[(&str, &str)] = &[
         include_str!("../../../msgs/geometry_msgs/msg/TwistWithCovariance.msg"),
     ),
     (
+        "geometry_msgs/TwistWithCovarianceStamped",
+        include_str!("../../../msgs/geometry_msgs/msg/TwistWithCovarianceStamped.msg"),
+    ),
+    (
         "geometry_msgs/Transform",
         include_str!("../../../msgs/geometry_msgs/msg/Transform.msg"),
     ),
@@ -333,6 +337,12 @@ pub struct TwistWithCovariance {
     pub covariance: [f64; 36],
 }
 
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TwistWithCovarianceStamped {
+    pub header: Header,
+    pub twist: TwistWithCovariance,
+}
+
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Transform {
     pub translation: Vector3,
@@ -413,6 +423,9 @@ impl RosMessage for PoseStamped {
 }
 impl RosMessage for Odometry {
     const TYPE_NAME: &'static str = "nav_msgs/msg/Odometry";
+}
+impl RosMessage for TwistWithCovarianceStamped {
+    const TYPE_NAME: &'static str = "geometry_msgs/msg/TwistWithCovarianceStamped";
 }
 impl RosMessage for Path {
     const TYPE_NAME: &'static str = "nav_msgs/msg/Path";

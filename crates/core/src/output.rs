@@ -85,16 +85,12 @@ pub fn error_model(
     )
 }
 
-/// The covariances come from `model` ([`ErrorModel`]) and the motion integrated so far. The
-/// linear and angular twist have the same variance on every axis, which the rotation into the
-/// body frame leaves as it is.
+/// The covariances come from `model` ([`ErrorModel`]) and the motion integrated so far: the
+/// twist carries its share of the drift, so that integrating the messages gives the position
+/// covariance.
 pub fn odometry(e: &Estimate, config: &OutputConfig, model: &ErrorModel) -> msgs::Odometry {
-    let v_body = e.orientation.inverse() * Vector3::new(e.velocity.x, e.velocity.y, 0.0);
     let position_var = model.drift.variance(e.travel);
     let [roll, pitch, yaw] = config.orientation_variance;
-    let v_var = model.message_twist_variance(e.velocity.norm());
-    let w_var = model.message_angular_variance().unwrap_or(UNKNOWN_VARIANCE);
-    let w = e.angular_velocity;
     msgs::Odometry {
         header: msgs::Header::new(e.stamp_ns, &config.odom_frame),
         child_frame_id: config.base_frame.clone(),
@@ -111,21 +107,35 @@ pub fn odometry(e: &Estimate, config: &OutputConfig, model: &ErrorModel) -> msgs
                     .unwrap_or(UNKNOWN_VARIANCE),
             ]),
         },
-        twist: msgs::TwistWithCovariance {
-            twist: msgs::Twist {
-                linear: msgs::Vector3 {
-                    x: v_body.x,
-                    y: v_body.y,
-                    z: v_body.z,
-                },
-                angular: msgs::Vector3 {
-                    x: w.x,
-                    y: w.y,
-                    z: w.z,
-                },
-            },
-            covariance: diagonal([v_var, v_var, v_var, w_var, w_var, w_var]),
+        twist: twist(e, model.message_twist_variance(e.velocity.norm()), model),
+    }
+}
+
+/// The same twist in the base frame with one estimate's own error ([`ErrorModel::window_std`]):
+/// for taking single estimates (to gate them, or to fuse one a second), not for integrating.
+pub fn velocity(
+    e: &Estimate,
+    config: &OutputConfig,
+    model: &ErrorModel,
+) -> msgs::TwistWithCovarianceStamped {
+    let std = model.window_std(e.velocity.norm(), e.spread);
+    msgs::TwistWithCovarianceStamped {
+        header: msgs::Header::new(e.stamp_ns, &config.base_frame),
+        twist: twist(e, std * std, model),
+    }
+}
+
+/// The velocity rotated into the body frame and the gyro, the linear part with `linear_var` on
+/// every axis (which the rotation leaves as it is).
+fn twist(e: &Estimate, linear_var: f64, model: &ErrorModel) -> msgs::TwistWithCovariance {
+    let v = e.orientation.inverse() * Vector3::new(e.velocity.x, e.velocity.y, 0.0);
+    let w_var = model.message_angular_variance().unwrap_or(UNKNOWN_VARIANCE);
+    msgs::TwistWithCovariance {
+        twist: msgs::Twist {
+            linear: msgs::Vector3::from(&v),
+            angular: msgs::Vector3::from(&e.angular_velocity),
         },
+        covariance: diagonal([linear_var, linear_var, linear_var, w_var, w_var, w_var]),
     }
 }
 
@@ -152,6 +162,7 @@ pub fn transform(e: &Estimate, config: &OutputConfig) -> msgs::TfMessage {
 #[derive(Debug, Clone)]
 pub struct Published {
     pub odometry: msgs::Odometry,
+    pub velocity: msgs::TwistWithCovarianceStamped,
     /// When the path is due.
     pub path: Option<msgs::Path>,
     /// When `publish_tf` is on.
@@ -187,6 +198,7 @@ impl Outputs {
     pub fn push(&mut self, e: &Estimate) -> Published {
         Published {
             odometry: odometry(e, &self.config, &self.model),
+            velocity: velocity(e, &self.config, &self.model),
             path: self.path.push(e),
             tf: self.config.publish_tf.then(|| transform(e, &self.config)),
         }
@@ -294,12 +306,14 @@ mod tests {
                 speed_sq: 28.8,
             },
             angular_velocity: Vector3::new(0.0, 0.0, 0.3),
+            spread: 0.1,
         }
     }
 
     fn model(yaw_drift: Option<f64>) -> ErrorModel {
         ErrorModel {
             twist_std: 0.4,
+            window: None,
             drift: Drift {
                 rate: 0.02,
                 speed: 0.1,
@@ -337,6 +351,27 @@ mod tests {
         let unmeasured = odometry(&estimate(7, 0.0), &config, &model(None));
         assert_eq!(unmeasured.twist.covariance[35], UNKNOWN_VARIANCE);
         assert_eq!(unmeasured.pose.covariance[35], UNKNOWN_VARIANCE);
+    }
+
+    #[test]
+    fn the_velocity_carries_one_estimates_own_error() {
+        let config = OutputConfig::default();
+        let e = estimate(7, FRAC_PI_2);
+        let mut m = model(Some(1e-4));
+        let v = velocity(&e, &config, &m);
+        assert_eq!(v.header.frame_id, "base_link");
+        assert_eq!(v.twist.twist, odometry(&e, &config, &m).twist.twist);
+        assert!((v.twist.covariance[0] - 0.16).abs() < 1e-12, "the constant");
+        // At 1.2 m/s, its windows 0.1 m/s apart.
+        m.window = Some(crate::uncertainty::WindowError {
+            floor: 0.2,
+            speed: 0.1,
+            spread: 2.0,
+        });
+        let v = velocity(&e, &config, &m);
+        assert!((v.twist.covariance[0] - 0.0944).abs() < 1e-12);
+        assert_eq!(v.twist.covariance[7], v.twist.covariance[0]);
+        assert!((v.twist.covariance[35] - 2e-3).abs() < 1e-15);
     }
 
     #[test]

@@ -82,6 +82,9 @@ pub struct Estimate {
     pub travel: Travel,
     /// Angular velocity at the stamp, body frame, rad/s: the gyro averaged over one stride.
     pub angular_velocity: Vector3<f64>,
+    /// How far the velocities of the windows averaged lie apart, per axis, m/s (0 for one
+    /// window): a network's cycled yaw turns disagreeing on a stretch it reads poorly.
+    pub spread: f64,
 }
 
 /// What happened to one pushed sample; drivers log these and count them.
@@ -191,12 +194,13 @@ struct RecentWindow {
 }
 
 /// What the last windows span together: from the oldest's first sample, centred on the mean of
-/// their centres, at their mean velocity.
+/// their centres, at their mean velocity, and how far their velocities lie apart.
 #[derive(Debug, Clone, Copy)]
 struct Span {
     first_ns: i64,
     centre_ns: i64,
     velocity: Vector2<f64>,
+    spread: f64,
 }
 
 impl Recent {
@@ -214,11 +218,27 @@ impl Recent {
         let k = self.windows.len() as i64;
         // Offsets from the newest centre, so that summing stamps cannot overflow.
         let behind: i64 = self.windows.iter().map(|w| newest - w.centre_ns).sum();
-        let sum: Vector2<f64> = self.windows.iter().map(|w| w.velocity).sum();
+        let mean = self
+            .windows
+            .iter()
+            .map(|w| w.velocity)
+            .sum::<Vector2<f64>>()
+            / k as f64;
+        let squares: f64 = self
+            .windows
+            .iter()
+            .map(|w| (w.velocity - mean).norm_squared())
+            .sum();
         Span {
             first_ns: self.windows[0].first_ns,
             centre_ns: newest - behind / k,
-            velocity: sum / k as f64,
+            velocity: mean,
+            // The sample deviation per axis.
+            spread: if k > 1 {
+                (squares / (2 * (k - 1)) as f64).sqrt()
+            } else {
+                0.0
+            },
         }
     }
 }
@@ -312,6 +332,7 @@ impl Pipeline {
                 distance: self.integrator.distance(),
                 travel: self.integrator.travel(),
                 angular_velocity: gyro,
+                spread: span.spread,
             });
         }
         self.pending.clear();
@@ -501,6 +522,10 @@ mod tests {
         }
         let x: Vec<f64> = out.iter().map(|e| e.velocity.x).collect();
         assert_eq!(&x[..6], &[1.0, 1.5, 2.0, 2.5, 3.5, 4.5]);
+        // Their sample deviation per axis: windows 3 to 6 lie 1.5, 0.5, 0.5, 1.5 from 4.5.
+        assert_eq!(out[0].spread, 0.0);
+        assert!((out[1].spread - 0.5).abs() < 1e-12);
+        assert!((out[5].spread - (5.0f64 / 6.0).sqrt()).abs() < 1e-12);
         // Windows k = 0, 1, ... span samples 10k to 10k + 199, centred at 10k + 99.5 samples.
         let firsts: Vec<i64> = out.iter().map(|e| e.span_first_ns).collect();
         assert_eq!(&firsts[..6], &[0, 0, 0, 0, ms(10), ms(20)]);
@@ -517,6 +542,7 @@ mod tests {
             p.push(&sample(ms(i)), &mut out);
         }
         assert_eq!(out[before].velocity.x, 1.0);
+        assert_eq!(out[before].spread, 0.0);
         assert_eq!(out[before].span_first_ns, ms(400));
     }
 

@@ -44,6 +44,8 @@ pub struct OutputOptions {
     pub path: PathBuf,
     pub overwrite: bool,
     pub odom_topic: String,
+    /// One estimate's velocity with its own error ([`crate::output::velocity`]).
+    pub velocity_topic: String,
     pub path_topic: String,
     /// Written when `output.publish_tf` is on.
     pub tf_topic: String,
@@ -55,6 +57,7 @@ impl OutputOptions {
             path: path.to_path_buf(),
             overwrite,
             odom_topic: "/odom".into(),
+            velocity_topic: "/velocity".into(),
             path_topic: "/path".into(),
             tf_topic: "/tf".into(),
         }
@@ -106,6 +109,7 @@ pub struct ReplayResult {
 struct OutputBag {
     writer: BagWriter,
     odom: TopicId,
+    velocity: TopicId,
     path: TopicId,
     tf: Option<TopicId>,
     outputs: Outputs,
@@ -120,6 +124,10 @@ impl OutputBag {
     fn create(options: &OutputOptions, outputs: Outputs, gt_topic: &str) -> Result<Self, BagError> {
         let mut writer = BagWriter::create(&options.path, options.overwrite)?;
         let odom = writer.add_topic(&options.odom_topic, msgs::Odometry::TYPE_NAME)?;
+        let velocity = writer.add_topic(
+            &options.velocity_topic,
+            msgs::TwistWithCovarianceStamped::TYPE_NAME,
+        )?;
         let path = writer.add_topic(&options.path_topic, msgs::Path::TYPE_NAME)?;
         let tf = outputs
             .publishes_tf()
@@ -128,6 +136,7 @@ impl OutputBag {
         Ok(OutputBag {
             writer,
             odom,
+            velocity,
             path,
             tf,
             outputs,
@@ -167,6 +176,7 @@ impl OutputBag {
         self.flush_ground_truth(t)?;
         let published = self.outputs.push(e);
         self.writer.write(self.odom, t, &published.odometry)?;
+        self.writer.write(self.velocity, t, &published.velocity)?;
         if let Some(path) = published.path {
             self.writer.write(self.path, t, &path)?;
         }

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde_json::{Map, Value, json};
 
-use crate::eval::calibration::{self, Coverage, DriftPair, HORIZONS_S, YawDrift};
+use crate::eval::calibration::{self, Coverage, DriftPair, HORIZONS_S, WindowResidual, YawDrift};
 use crate::eval::{EvalConfig, Score};
 use crate::perturb::Perturbation;
 use crate::velocity::VelocityError;
@@ -226,6 +226,7 @@ impl From<Pooled> for VelocityError {
             std_y: p.std_y,
             windows: p.windows,
             drift: None,
+            window: None,
         }
     }
 }
@@ -342,17 +343,19 @@ fn calibration(rows: &[Row], kind: Kind) -> String {
     out
 }
 
-/// The drift pairs of one method, by the kind of ground truth they come from: what its drift
-/// model is fitted to, each kind weighing the same.
+/// What one method's error model is fitted to: its drift pairs, by the kind of ground truth
+/// they come from (each kind weighing the same), and its window residuals (dense bags).
 #[derive(Debug, Clone, Default)]
 pub struct MethodPairs {
     pub dense: Vec<DriftPair>,
     pub waypoints: Vec<DriftPair>,
+    pub windows: Vec<WindowResidual>,
 }
 
 /// Each method's measured error as `models/velocity-error.json` keeps it (`eval
-/// --velocity-error`): the window velocity error pooled over the dense bags, and the drift model
-/// fitted to the drift pairs of either kind; and the orientation's yaw drift.
+/// --velocity-error`): the window velocity error pooled over the dense bags with the window
+/// error model fitted to them, and the drift model fitted to the drift pairs of either kind; and
+/// the orientation's yaw drift.
 pub fn velocity_errors(
     rows: &[Row],
     pairs: &BTreeMap<String, MethodPairs>,
@@ -371,17 +374,20 @@ pub fn velocity_errors(
             "windows": p.windows,
             "within_std_when_measured": number(p.twist.share(1)),
         });
-        let drift = pairs
-            .get(method)
-            .and_then(|m| calibration::fit_drift(&[m.dense.as_slice(), m.waypoints.as_slice()]));
-        if let Some(d) = drift {
+        let fitted = pairs.get(method);
+        if let Some(d) = fitted
+            .and_then(|m| calibration::fit_drift(&[m.dense.as_slice(), m.waypoints.as_slice()]))
+        {
             o["drift"] = json!(d);
+        }
+        if let Some(w) = fitted.and_then(|m| calibration::fit_window(&m.windows)) {
+            o["window"] = json!(w);
         }
         methods_out.insert(method.to_string(), o);
         yaw = yaw.or_else(|| calibration::fit_yaw_drift(&pooled_yaw(rows, method)));
     }
     json!({
-        "what": "per method: the window velocity error (window frame) pooled over every window with ground truth, m/s (the twist std per axis is rmse / sqrt(2)); drift: the position error variance per axis grows at rate + speed * |v|^2 m^2/s, fitted over 30 and 60 s; orientation.yaw_drift: the heading error variance growth of the messages' orientation, rad^2/s (docs/node.md, Odometry covariance)",
+        "what": "per method: the window velocity error (window frame) pooled over every window with ground truth, m/s (the twist std per axis is rmse / sqrt(2)); window: one estimate's deviation per axis is sqrt(floor^2 + (speed |v|)^2 + (spread s)^2) m/s, s the spread of the windows it averages, its shape fitted by likelihood and its scale so that 1 and 2 std hold a Gaussian's shares; drift: the position error variance per axis grows at rate + speed * |v|^2 m^2/s, fitted over 30 and 60 s; orientation.yaw_drift: the heading error variance growth of the messages' orientation, rad^2/s (docs/node.md, Odometry covariance)",
         "command": command,
         "methods": methods_out,
         "orientation": {"yaw_drift": yaw.map_or(Value::Null, number)},
@@ -787,7 +793,7 @@ mod tests {
     }
 
     #[test]
-    fn the_measured_errors_carry_the_fitted_drift_and_yaw_drift() {
+    fn the_measured_errors_carry_the_fitted_window_error_drift_and_yaw_drift() {
         let mut r = row("a", "pdr", 1.0);
         if let Score::Dense(m) = &mut r.metrics {
             m.twist_coverage
@@ -808,6 +814,13 @@ mod tests {
             MethodPairs {
                 dense: vec![pair(1, 30.0, 1.0), pair(2, 60.0, 1.5)],
                 waypoints: vec![pair(1, 30.0, 2.0), pair(2, 60.0, 2.5)],
+                windows: [0.1, -0.3, 0.2]
+                    .map(|x| WindowResidual {
+                        error: nalgebra::Vector2::new(x, 0.1),
+                        speed: 1.0,
+                        spread: 0.05,
+                    })
+                    .to_vec(),
             },
         )]);
         let j = velocity_errors(&[r], &pairs, "inertial_odometry eval x");
@@ -817,6 +830,8 @@ mod tests {
         let e: VelocityError = serde_json::from_value(j["methods"]["pdr"].clone()).unwrap();
         let drift = e.drift.expect("fitted");
         assert!(drift.rate > 0.0 && drift.speed > 0.0, "{drift:?}");
+        let window = e.window.expect("fitted");
+        assert!(window.std(1.0, 0.05) > 0.1, "{window:?}");
         assert_eq!(j["command"], "inertial_odometry eval x");
     }
 

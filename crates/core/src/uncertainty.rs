@@ -9,6 +9,12 @@
 //! position variance, each message carries its share, `(rate + speed * |v|^2) / dt`. The yaw of
 //! a 6-axis orientation drifts the same way, as a random walk of `yaw_drift` rad^2/s, and the
 //! angular twist carries its share of that.
+//!
+//! One window's own error is another matter ([`WindowError`]): it is what a consumer taking a
+//! single estimate needs (to gate it, or to fuse one a second), and it is larger when the
+//! network's cycled yaw turns disagree on it. That disagreement averages out within seconds, so
+//! it adds nothing to the drift (measured: `docs/evaluation.md`, Covariance calibration), and the
+//! odometry's twist keeps the drift share while `velocity` publishes the window's own.
 
 use serde::{Deserialize, Serialize};
 
@@ -27,6 +33,42 @@ pub struct VelocityError {
     /// weights written before it was measured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub drift: Option<Drift>,
+    /// One window's error deviation by how it reads, fitted on validation windows; `None` in
+    /// weights written before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowError>,
+}
+
+/// One estimate's velocity error deviation per axis: `sqrt(floor^2 + (speed |v|)^2 + (spread
+/// s)^2)` m/s, where `s` is how far the windows the estimate averages lie apart
+/// ([`crate::pipeline::Estimate::spread`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowError {
+    /// m/s: the error of a window read well, standing.
+    pub floor: f64,
+    /// The relative speed error.
+    pub speed: f64,
+    /// How much of the windows' disagreement is error.
+    pub spread: f64,
+}
+
+impl WindowError {
+    /// The variance per axis of an estimate at `speed` whose windows lie `spread` apart, (m/s)^2.
+    pub fn variance(&self, speed: f64, spread: f64) -> f64 {
+        self.floor.powi(2) + (self.speed * speed).powi(2) + (self.spread * spread).powi(2)
+    }
+
+    /// Its deviation, m/s.
+    pub fn std(&self, speed: f64, spread: f64) -> f64 {
+        self.variance(speed, spread).sqrt()
+    }
+
+    fn valid(self) -> bool {
+        [self.floor, self.speed, self.spread]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+            && self.floor > 0.0
+    }
 }
 
 /// How fast the position error variance grows per axis: `rate + speed * |v|^2`, m^2/s.
@@ -55,8 +97,10 @@ impl Drift {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ErrorModel {
-    /// One window's velocity error per axis, m/s.
+    /// One window's velocity error per axis, m/s, where no [`WindowError`] was measured.
     pub twist_std: f64,
+    /// One window's error by how it reads; `None` where not measured, or overridden.
+    pub window: Option<WindowError>,
     /// Without a measurement, the messages are taken as independent (`rate = twist_std^2 * dt`),
     /// which an EKF finds overconfident.
     pub drift: Drift,
@@ -75,13 +119,16 @@ impl ErrorModel {
         interval_s: f64,
         yaw_drift: Option<f64>,
     ) -> Result<Self, NoMeasuredError> {
-        let (twist_std, drift) = match measured {
-            _ if twist_std > 0.0 => (twist_std, None),
-            Some(e) if e.rmse > 0.0 => (e.rmse * std::f64::consts::FRAC_1_SQRT_2, e.drift),
+        let (twist_std, drift, window) = match measured {
+            _ if twist_std > 0.0 => (twist_std, None, None),
+            Some(e) if e.rmse > 0.0 => {
+                (e.rmse * std::f64::consts::FRAC_1_SQRT_2, e.drift, e.window)
+            }
             _ => return Err(NoMeasuredError),
         };
         Ok(ErrorModel {
             twist_std,
+            window: window.filter(|w| w.valid()),
             drift: drift.filter(|d| d.valid()).unwrap_or(Drift {
                 rate: twist_std * twist_std * interval_s,
                 speed: 0.0,
@@ -89,6 +136,11 @@ impl ErrorModel {
             yaw_drift: yaw_drift.filter(|q| q.is_finite() && *q > 0.0),
             interval_s,
         })
+    }
+
+    /// One estimate's own velocity error deviation per axis ([`WindowError`]), m/s.
+    pub fn window_std(&self, speed: f64, spread: f64) -> f64 {
+        self.window.map_or(self.twist_std, |w| w.std(speed, spread))
     }
 
     /// The linear twist variance per axis a message at `speed` carries (module doc), (m/s)^2.
@@ -125,6 +177,7 @@ mod tests {
             std_y: 0.35,
             windows: 100,
             drift,
+            window: None,
         }
     }
 
@@ -164,5 +217,34 @@ mod tests {
         };
         let m = ErrorModel::new(Some(measured(Some(broken))), 0.0, 0.05, Some(-1.0)).unwrap();
         assert_eq!((m.drift.speed, m.yaw_drift), (0.0, None));
+    }
+
+    #[test]
+    fn a_window_read_poorly_claims_a_larger_error() {
+        let window = WindowError {
+            floor: 0.2,
+            speed: 0.1,
+            spread: 2.0,
+        };
+        let e = VelocityError {
+            window: Some(window),
+            ..measured(None)
+        };
+        let m = ErrorModel::new(Some(e), 0.0, 0.05, None).unwrap();
+        assert!((m.window_std(0.0, 0.0) - 0.2).abs() < 1e-12);
+        assert!((m.window_std(1.5, 0.0) - (0.04f64 + 0.0225).sqrt()).abs() < 1e-12);
+        assert!((m.window_std(0.0, 0.1) - (0.04f64 + 0.04).sqrt()).abs() < 1e-12);
+        // An override, or a broken measurement, falls back to the one deviation.
+        let overridden = ErrorModel::new(Some(e), 0.3, 0.05, None).unwrap();
+        assert_eq!(overridden.window_std(1.5, 0.1), 0.3);
+        let broken = VelocityError {
+            window: Some(WindowError {
+                floor: 0.0,
+                ..window
+            }),
+            ..e
+        };
+        let m = ErrorModel::new(Some(broken), 0.0, 0.05, None).unwrap();
+        assert_eq!(m.window_std(1.5, 0.1), m.twist_std);
     }
 }

@@ -169,6 +169,7 @@ impl Sequence {
                     distance: integrator.distance(),
                     travel: integrator.travel(),
                     angular_velocity: Vector3::zeros(),
+                    spread: 0.0,
                 }
             })
             .collect()

@@ -182,8 +182,8 @@ impl VelocitySource for NetworkSource {
         self.windows_run = 0;
     }
 
-    /// The weights' own twist error, with the drift measured for this architecture's shipped
-    /// weights where the weights carry none.
+    /// The weights' own twist error, with the window error model and the drift measured for
+    /// this architecture's shipped weights where the weights carry none.
     fn measured_error(&self) -> Option<VelocityError> {
         let mut error = self.info.velocity_error?;
         let shipped = self
@@ -194,6 +194,7 @@ impl VelocitySource for NetworkSource {
             .ok()
             .and_then(measured);
         error.drift = error.drift.or(shipped.and_then(|e| e.drift));
+        error.window = error.window.or(shipped.and_then(|e| e.window));
         Some(error)
     }
 }

@@ -1,13 +1,14 @@
 //! How well the odometry's covariance matches its errors: the twist's, window by window; the
 //! position's, as the drift over 10 s to a minute against what the error model
 //! ([`crate::uncertainty`]) claims for the motion integrated over it (which is what an EKF
-//! integrating the twist messages gets); and the yaw's. Also the fit of that drift model.
+//! integrating the twist messages gets); and the yaw's. Also the fits of the window error and
+//! drift models.
 
 use nalgebra::Vector2;
 use serde::Serialize;
 
 use crate::integrate::Travel;
-use crate::uncertainty::Drift;
+use crate::uncertainty::{Drift, WindowError};
 
 /// The horizons position coverage is scored over, s: what a filter fusing fixes every 10 s to a
 /// minute relies on between them.
@@ -92,6 +93,72 @@ pub struct DriftPair {
     pub drift: Vector2<f64>,
 }
 
+/// One estimate's velocity error (window frame) beside how it read: what the window error model
+/// is fitted to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowResidual {
+    pub error: Vector2<f64>,
+    /// The estimate's speed and [`crate::pipeline::Estimate::spread`], m/s.
+    pub speed: f64,
+    pub spread: f64,
+}
+
+/// The window error model: its shape (how the deviation grows with speed and spread) the one
+/// under which the residuals are most likely (Gaussian, the same on both axes, fitted in log
+/// space by Nelder-Mead), its scale [`coverage_scale`]'s; `None` without residuals. A source
+/// whose estimates never spread (one window each) gets no spread term.
+pub fn fit_window(residuals: &[WindowResidual]) -> Option<WindowError> {
+    if residuals.is_empty() {
+        return None;
+    }
+    let spreads = residuals.iter().any(|r| r.spread > 0.0);
+    let model = |x: [f64; 3]| WindowError {
+        floor: x[0].exp(),
+        speed: x[1].exp(),
+        spread: if spreads { x[2].exp() } else { 0.0 },
+    };
+    let cost = |x: [f64; 3]| -> f64 {
+        let m = model(x);
+        residuals
+            .iter()
+            .map(|r| {
+                let v = m.variance(r.speed, r.spread);
+                v.ln() + r.error.norm_squared() / (2.0 * v)
+            })
+            .sum::<f64>()
+            / residuals.len() as f64
+    };
+    let shape = model(nelder_mead(cost, [(0.2f64).ln(), (0.1f64).ln(), 0.0]));
+    let mut z: Vec<f64> = residuals
+        .iter()
+        .flat_map(|r| {
+            let std = shape.std(r.speed, r.spread);
+            [r.error.x.abs() / std, r.error.y.abs() / std]
+        })
+        .collect();
+    let c = coverage_scale(&mut z);
+    Some(WindowError {
+        floor: shape.floor * c,
+        speed: shape.speed * c,
+        spread: shape.spread * c,
+    })
+}
+
+/// The factor on the deviations that brings the shares of error components `z` (in deviations)
+/// within 1 and 2 of them nearest a Gaussian's, 68.3 and 95.4 %. Window errors are
+/// heavier-tailed than a Gaussian, whose likelihood then claims too large a deviation for 1 std
+/// (74 % of the networks' errors within it, measured), and a filter gating or weighing by the
+/// deviation relies on those shares, not on the likelihood.
+fn coverage_scale(z: &mut [f64]) -> f64 {
+    z.sort_by(f64::total_cmp);
+    let share = |x: f64| z.partition_point(|&v| v <= x) as f64 / z.len() as f64;
+    let miss = |c: f64| (share(c) - 0.6827).powi(2) + (share(2.0 * c) - 0.9545).powi(2);
+    (0..=3000)
+        .map(|i| 0.5 + i as f64 * 5e-4)
+        .min_by(|a, b| miss(*a).total_cmp(&miss(*b)))
+        .unwrap_or(1.0)
+}
+
 /// The horizons the drift model is fitted over: those a filter fusing fixes every half minute
 /// or minute leans on (10 s is shorter than the overlap effects settle).
 const FITTED_HORIZONS: [usize; 2] = [1, 2];
@@ -136,26 +203,30 @@ pub fn fit_drift(sets: &[&[DriftPair]]) -> Option<Drift> {
     Some(drift(nelder_mead(cost, [(0.02f64).ln(), (0.05f64).ln()])))
 }
 
-/// Minimises `f` from `start` (a 2-D simplex of unit steps; 400 iterations are far more than a
-/// smooth 2-parameter likelihood needs).
-fn nelder_mead(f: impl Fn([f64; 2]) -> f64, start: [f64; 2]) -> [f64; 2] {
-    let mut simplex: Vec<([f64; 2], f64)> = [
-        start,
-        [start[0] + 1.0, start[1]],
-        [start[0], start[1] + 1.0],
-    ]
-    .into_iter()
-    .map(|x| (x, f(x)))
-    .collect();
-    let at =
-        |a: [f64; 2], b: [f64; 2], t: f64| [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
-    for _ in 0..400 {
+/// Minimises `f` from `start` (a simplex of unit steps; 400 iterations a dimension are far more
+/// than a smooth likelihood of a few parameters needs).
+fn nelder_mead<const N: usize>(f: impl Fn([f64; N]) -> f64, start: [f64; N]) -> [f64; N] {
+    let mut simplex: Vec<([f64; N], f64)> = (0..=N)
+        .map(|i| {
+            let mut x = start;
+            if i > 0 {
+                x[i - 1] += 1.0;
+            }
+            (x, f(x))
+        })
+        .collect();
+    let at = |a: [f64; N], b: [f64; N], t: f64| -> [f64; N] {
+        std::array::from_fn(|i| a[i] + t * (b[i] - a[i]))
+    };
+    for _ in 0..400 * N {
         simplex.sort_by(|a, b| a.1.total_cmp(&b.1));
-        let (best, worst) = (simplex[0], simplex[2]);
-        let centre = at(simplex[0].0, simplex[1].0, 0.5);
+        let (best, worst) = (simplex[0], simplex[N]);
+        // The centroid of all but the worst.
+        let centre: [f64; N] =
+            std::array::from_fn(|i| simplex[..N].iter().map(|v| v.0[i]).sum::<f64>() / N as f64);
         let reflected = at(centre, worst.0, -1.0);
         let fr = f(reflected);
-        simplex[2] = if fr < best.1 {
+        simplex[N] = if fr < best.1 {
             let expanded = at(centre, worst.0, -2.0);
             let fe = f(expanded);
             if fe < fr {
@@ -163,7 +234,7 @@ fn nelder_mead(f: impl Fn([f64; 2]) -> f64, start: [f64; 2]) -> [f64; 2] {
             } else {
                 (reflected, fr)
             }
-        } else if fr < simplex[1].1 {
+        } else if fr < simplex[N - 1].1 {
             (reflected, fr)
         } else {
             let contracted = at(centre, worst.0, 0.5);
@@ -175,7 +246,7 @@ fn nelder_mead(f: impl Fn([f64; 2]) -> f64, start: [f64; 2]) -> [f64; 2] {
                     v.0 = at(best.0, v.0, 0.5);
                     v.1 = f(v.0);
                 }
-                simplex[2]
+                simplex[N]
             }
         };
     }
@@ -294,6 +365,64 @@ mod tests {
         assert!((fitted.rate / truth.rate - 1.0).abs() < 0.15, "{fitted:?}");
         assert!((fitted.speed / truth.speed - 1.0).abs() < 0.1, "{fitted:?}");
         assert_eq!(fit_drift(&[&[]]), None);
+    }
+
+    #[test]
+    fn the_window_fit_recovers_the_model_that_made_the_errors() {
+        let truth = WindowError {
+            floor: 0.15,
+            speed: 0.2,
+            spread: 1.5,
+        };
+        let mut rng = Rng::new(13, 0, 0);
+        let residuals: Vec<WindowResidual> = (0..20_000)
+            .map(|_| {
+                let (speed, spread) = (rng.uniform(0.0, 2.0), rng.uniform(0.0, 0.3));
+                let std = truth.std(speed, spread);
+                WindowResidual {
+                    error: Vector2::new(rng.normal(), rng.normal()) * std,
+                    speed,
+                    spread,
+                }
+            })
+            .collect();
+        let fitted = fit_window(&residuals).unwrap();
+        for (got, want) in [
+            (fitted.floor, truth.floor),
+            (fitted.speed, truth.speed),
+            (fitted.spread, truth.spread),
+        ] {
+            assert!((got / want - 1.0).abs() < 0.1, "{fitted:?}");
+        }
+        let mut coverage = Coverage::default();
+        for r in &residuals {
+            coverage.add_twist(r.error, fitted.std(r.speed, r.spread));
+        }
+        assert!((coverage.share(1) - 0.6827).abs() < 0.01);
+        // Heavier tails (one error in ten three times as large): the likelihood's deviation
+        // alone would hold 77 % within 1 std; the scale brings both shares near a Gaussian's.
+        let heavy: Vec<WindowResidual> = residuals
+            .iter()
+            .enumerate()
+            .map(|(i, r)| WindowResidual {
+                error: r.error * if i % 10 == 0 { 3.0 } else { 1.0 },
+                ..*r
+            })
+            .collect();
+        let fitted = fit_window(&heavy).unwrap();
+        let mut coverage = Coverage::default();
+        for r in &heavy {
+            coverage.add_twist(r.error, fitted.std(r.speed, r.spread));
+        }
+        assert!((0.66..0.72).contains(&coverage.share(1)), "{coverage:?}");
+        assert!((0.92..0.96).contains(&coverage.share(2)), "{coverage:?}");
+        // One window an estimate: no spread to weigh.
+        let single: Vec<WindowResidual> = residuals
+            .iter()
+            .map(|r| WindowResidual { spread: 0.0, ..*r })
+            .collect();
+        assert_eq!(fit_window(&single).unwrap().spread, 0.0);
+        assert_eq!(fit_window(&[]), None);
     }
 
     #[test]

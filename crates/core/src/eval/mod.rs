@@ -22,7 +22,7 @@ use crate::align::yaw;
 use crate::integrate::Travel;
 use crate::pipeline::Estimate;
 use crate::uncertainty::{Drift as DriftModel, ErrorModel};
-use calibration::{Coverage, DriftPair, HORIZONS_S, YawDrift};
+use calibration::{Coverage, DriftPair, HORIZONS_S, WindowResidual, YawDrift};
 use waypoints::{WaypointMetrics, Waypoints};
 
 /// One ground-truth pose (mocap), world frame of the recording.
@@ -237,8 +237,8 @@ pub struct Metrics {
     pub vel_window_y: f64,
     /// Windows with ground truth at both ends (the velocity terms).
     pub windows: usize,
-    /// The window velocity errors against the reported twist deviation (empty when the scorer
-    /// was not told it).
+    /// The window velocity errors against the deviation the odometry reports for each
+    /// ([`ErrorModel::window_std`]; empty when the scorer was not told the model).
     pub twist_coverage: Coverage,
     /// The drift over each of [`HORIZONS_S`] against the error model's claim for the motion
     /// integrated over it, which an EKF integrating the twist gets (empty when not told the
@@ -282,6 +282,7 @@ pub struct Evaluation {
     pub metrics: Metrics,
     pub frames: Vec<Frame>,
     pub pairs: Vec<DriftPair>,
+    pub windows: Vec<WindowResidual>,
 }
 
 /// A bag's metrics, by the kind of its ground truth.
@@ -331,8 +332,10 @@ impl Score {
 pub struct Scored {
     pub score: Score,
     pub frames: Vec<Frame>,
-    /// The drift pairs the error model is fitted to (kept with the frames).
+    /// The drift pairs and window residuals the error model is fitted to (kept with the
+    /// frames; no windows for waypoints).
     pub pairs: Vec<DriftPair>,
+    pub windows: Vec<WindowResidual>,
 }
 
 #[derive(Debug, Clone, thiserror::Error, PartialEq)]
@@ -476,8 +479,9 @@ pub struct Scorer {
     last: Option<Frame>,
     length: f64,
     gt_length: f64,
-    /// Every scored frame, when asked for (TUM export, plots).
+    /// Every scored frame and window residual, when asked for (TUM export, plots, fits).
     kept: Option<Vec<Frame>>,
+    kept_windows: Option<Vec<WindowResidual>>,
     settle_ns: i64,
     /// The first estimate's window start, and whether an estimate was left unscored settling.
     start_ns: Option<i64>,
@@ -535,6 +539,7 @@ impl Scorer {
             length: 0.0,
             gt_length: 0.0,
             kept: keep_frames.then(Vec::new),
+            kept_windows: keep_frames.then(Vec::new),
             settle_ns: config.settle_ns(),
             start_ns: None,
             settling: false,
@@ -588,12 +593,14 @@ impl Scorer {
                     score: Score::Waypoints(metrics),
                     frames: if keep { frames } else { Vec::new() },
                     pairs: if keep { pairs } else { Vec::new() },
+                    windows: Vec::new(),
                 })
             }
             _ => self.finish_dense().map(|e| Scored {
                 score: Score::Dense(e.metrics),
                 frames: e.frames,
                 pairs: e.pairs,
+                windows: e.windows,
             }),
         }
     }
@@ -662,8 +669,16 @@ impl Scorer {
             self.vel_window.add(error.norm_squared());
             self.vel_window_x.add(error.x * error.x);
             self.vel_window_y.add(error.y * error.y);
+            let (speed, spread) = (e.velocity.norm(), e.spread);
             if let Some(m) = &self.model {
-                self.twist.add_twist(error, m.twist_std);
+                self.twist.add_twist(error, m.window_std(speed, spread));
+            }
+            if let Some(kept) = &mut self.kept_windows {
+                kept.push(WindowResidual {
+                    error,
+                    speed,
+                    spread,
+                });
             }
         }
     }
@@ -705,6 +720,7 @@ impl Scorer {
                 duration: (last.stamp_ns - first.stamp_ns) as f64 * 1e-9,
             },
             frames: self.kept.unwrap_or_default(),
+            windows: self.kept_windows.unwrap_or_default(),
             pairs: self
                 .horizons
                 .into_iter()
@@ -827,6 +843,7 @@ mod tests {
                         speed_sq: speed * speed * (t - 0.5),
                     },
                     angular_velocity: Vector3::zeros(),
+                    spread: 0.0,
                 }
             })
             .collect()
@@ -891,6 +908,7 @@ mod tests {
             Scorer::with_ground_truth(&EvalConfig::default(), 0.05, straight_gt(120.0, 1.0), false)
                 .with_error_model(Some(ErrorModel {
                     twist_std: 0.5,
+                    window: None,
                     drift: DriftModel {
                         rate: 0.5 * 0.5 * 0.05,
                         speed: 0.0,

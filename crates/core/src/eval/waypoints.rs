@@ -417,6 +417,7 @@ mod tests {
                     distance,
                     travel,
                     angular_velocity: Vector3::zeros(),
+                    spread: 0.0,
                 }
             })
             .collect()
@@ -487,6 +488,7 @@ mod tests {
         let fixes = streamed(&estimates(-1.0, Vector2::new(5.0, 5.0), 0.8));
         let model = ErrorModel {
             twist_std: 0.3,
+            window: None,
             drift: crate::uncertainty::Drift {
                 rate: 0.01,
                 speed: 0.05,

@@ -127,6 +127,7 @@ pub(super) fn validate(
             std_y: 0.0,
             windows: 0,
             drift: None,
+            window: None,
         },
         VelocityError::from,
     );
