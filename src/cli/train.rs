@@ -81,6 +81,11 @@ pub struct TrainOptions {
     /// it; none: the paper's recipe.
     #[arg(long, value_name = "MIN,MAX")]
     augment_bounce: Option<Range>,
+    /// With --augment-bounce: scale no window down below this vertical bounce (the RMS of its
+    /// dynamic vertical acceleration, m/s^2), so that a hold as gentle as this keeps reading as
+    /// slow as it walks; none: every window scaled by its drawn factor.
+    #[arg(long, value_name = "M/S^2", requires = "augment_bounce", value_parser = non_negative)]
+    augment_bounce_floor: Option<f64>,
     /// Scale each window's whole accelerometer, gravity too, by a factor from 1/(1 + SHARE) to
     /// 1 + SHARE (log-uniform; 0.1: a phone's scale off by up to 10 %), as `eval --perturb
     /// accel-gain=G` replays it; 0: the paper's recipe.
@@ -144,6 +149,7 @@ impl From<TrainOptions> for TrainConfig {
             augment_spin: o.augment_spin,
             augment_stretch: o.augment_stretch,
             augment_bounce: o.augment_bounce,
+            augment_bounce_floor: o.augment_bounce_floor,
             augment_gain: o.augment_gain,
             exclude: o.exclude,
             keep_epochs: o.keep_epochs,

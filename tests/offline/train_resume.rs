@@ -58,6 +58,7 @@ fn config(root: &Path) -> TrainConfig {
             min: 0.25,
             max: 2.0,
         }),
+        augment_bounce_floor: Some(0.8),
         augment_gain: 0.1,
         exclude: Vec::new(),
         keep_epochs: true,

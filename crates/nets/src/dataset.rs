@@ -181,10 +181,14 @@ impl Sequence {
         let span = augment.span(window);
         let pace = augment.pace(window);
         let t0 = self.samples[start].stamp_ns;
+        let bounce = augment.bounce.map(|f| match augment.bounce_floor {
+            Some(floor) if f < 1.0 => f.max((floor / self.vertical_bounce(start, span)).min(1.0)),
+            _ => f,
+        });
         let rotated: Vec<[f64; 6]> = (0..window)
             .map(|k| {
                 let (p, slow) = self.sample_at(start, span, k as f64 * pace);
-                let accel = match augment.bounce {
+                let accel = match bounce {
                     Some(factor) => slow + (p.accel - slow) * factor,
                     None => p.accel,
                 };
@@ -215,6 +219,17 @@ impl Sequence {
         for ch in 0..6 {
             out.extend(rotated.iter().map(|r| r[ch] as f32));
         }
+    }
+
+    /// The RMS of the dynamic vertical acceleration over `span` samples from `start`, m/s^2.
+    fn vertical_bounce(&self, start: usize, span: usize) -> f64 {
+        let range = start..start + span;
+        let sum: f64 = self.samples[range.clone()]
+            .iter()
+            .zip(&self.slow[range])
+            .map(|(s, slow)| (s.accel.z - slow.z).powi(2))
+            .sum();
+        (sum / span as f64).sqrt()
     }
 
     /// The sample `x` grid steps (fractional) into the `span` samples from `start`, with its
@@ -312,6 +327,10 @@ pub struct Augment {
     /// same walk with the phone held more gently (< 1) or more loosely (> 1), as
     /// `eval --perturb bounce=K` replays it.
     pub bounce: Option<f64>,
+    /// A bounce below 1 scales the window no further down than to this vertical bounce (the RMS
+    /// of its dynamic vertical acceleration, m/s^2), and not at all one already below it: a
+    /// brisk walk held gently, without making a slow, gentle hold look like a brisk one.
+    pub bounce_floor: Option<f64>,
     /// The whole accelerometer, gravity too, scaled by this (before any clipping, as a sensor
     /// saturates what its gain gives): a phone's uncalibrated scale, as `eval --perturb
     /// accel-gain=G` replays it.
@@ -538,6 +557,37 @@ mod tests {
         // Samples 100..300 hold the whole 2 s around each centre: the slow part is 9.8 there.
         assert!((s.slow[200].z - 9.8).abs() < 1e-9);
         assert_eq!(gentle[..1000], plain[..1000]);
+    }
+
+    /// A floor stops the scaling where the window's vertical bounce reaches it, and leaves a
+    /// window already below it, or one scaled up, as drawn.
+    #[test]
+    fn the_bounce_floor_keeps_gentle_windows_gentle() {
+        let mut s = sequence();
+        for p in s.samples.iter_mut() {
+            let t = p.stamp_ns as f64 * 1e-9;
+            p.accel.z = 9.8 + 2.0 * (std::f64::consts::TAU * 2.0 * t).sin();
+        }
+        s.slow = slow_of(&s.samples);
+        let bounce_rms = |augment: &Augment| {
+            let mut x = Vec::new();
+            s.write_input(100, 200, augment, &mut x);
+            let sq: f64 = (0..200)
+                .map(|k| (x[1000 + k] as f64 - s.slow[100 + k].z).powi(2))
+                .sum();
+            (sq / 200.0).sqrt()
+        };
+        let plain = bounce_rms(&Augment::default());
+        assert!((plain - std::f64::consts::SQRT_2).abs() < 5e-3, "{plain}");
+        let floored = |factor, floor| Augment {
+            bounce: Some(factor),
+            bounce_floor: Some(floor),
+            ..Augment::default()
+        };
+        assert!((bounce_rms(&floored(0.3, 1.0)) - 1.0).abs() < 1e-3);
+        assert!((bounce_rms(&floored(0.3, 0.2)) - 0.3 * plain).abs() < 1e-3);
+        assert!((bounce_rms(&floored(0.3, 2.0)) - plain).abs() < 1e-3);
+        assert!((bounce_rms(&floored(1.5, 2.0)) - 1.5 * plain).abs() < 1e-3);
     }
 
     #[test]

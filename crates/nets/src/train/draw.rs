@@ -138,6 +138,7 @@ pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
         clip,
         spin,
         bounce,
+        bounce_floor: config.augment_bounce_floor,
         gain,
         ..Augment::default()
     }

@@ -79,6 +79,10 @@ pub struct TrainConfig {
     /// ([`crate::dataset::Augment::bounce`]); none in the paper's recipe.
     #[serde(default)]
     pub augment_bounce: Option<Range>,
+    /// No window's vertical bounce is scaled below this, m/s^2
+    /// ([`crate::dataset::Augment::bounce_floor`]): gentle holds keep their own.
+    #[serde(default)]
+    pub augment_bounce_floor: Option<f64>,
     /// Each window's accelerometer scaled by a factor from 1 / (1 + this) to 1 + this,
     /// log-uniformly ([`crate::dataset::Augment::gain`]); 0 in the paper's recipe.
     #[serde(default)]
