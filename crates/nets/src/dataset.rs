@@ -529,16 +529,22 @@ mod tests {
         }
     }
 
-    /// The bounce scales the vertical 2 Hz step around the walk's slow part and leaves the
-    /// horizontal acceleration (steady here) and the gyro as they are.
-    #[test]
-    fn bounce_scales_the_steps_only() {
+    /// The synthetic walk with a vertical 2 Hz step of amplitude 2 m/s^2 (RMS sqrt 2).
+    fn stepping() -> Sequence {
         let mut s = sequence();
         for p in s.samples.iter_mut() {
             let t = p.stamp_ns as f64 * 1e-9;
             p.accel.z = 9.8 + 2.0 * (std::f64::consts::TAU * 2.0 * t).sin();
         }
         s.slow = slow_of(&s.samples);
+        s
+    }
+
+    /// The bounce scales the vertical 2 Hz step around the walk's slow part and leaves the
+    /// horizontal acceleration (steady here) and the gyro as they are.
+    #[test]
+    fn bounce_scales_the_steps_only() {
+        let s = stepping();
         let (mut plain, mut gentle) = (Vec::new(), Vec::new());
         s.write_input(100, 200, &Augment::default(), &mut plain);
         let bounce = Augment {
@@ -563,12 +569,7 @@ mod tests {
     /// window already below it, or one scaled up, as drawn.
     #[test]
     fn the_bounce_floor_keeps_gentle_windows_gentle() {
-        let mut s = sequence();
-        for p in s.samples.iter_mut() {
-            let t = p.stamp_ns as f64 * 1e-9;
-            p.accel.z = 9.8 + 2.0 * (std::f64::consts::TAU * 2.0 * t).sin();
-        }
-        s.slow = slow_of(&s.samples);
+        let s = stepping();
         let bounce_rms = |augment: &Augment| {
             let mut x = Vec::new();
             s.write_input(100, 200, augment, &mut x);
