@@ -112,8 +112,8 @@ fn replay_output_opens_in_rosbags_mcap_ros2_and_evo() {
 /// The fusion check (scripts/fusion_check.py, filterpy's EKF) on the ILC val walks of floor F3:
 /// fusing one fix every 30 s with the published twist covariance, the held-back fixes are closer
 /// than with the constant covariance published before the error model, and their NEES lies
-/// within half to twice the 2 a calibrated filter gives (measured: 2.35 against 7.80 for the
-/// constant; 3.04 against 3.12 m).
+/// within half to twice the 2 a calibrated filter gives (measured on the weights of 2026-12-24:
+/// 2.48 against 8.69 for the constant; 3.14 against 3.22 m).
 #[test]
 #[ignore = "full tier: the Python peers (.venv) and ../shared/data"]
 fn an_ekf_fusing_the_twist_with_sparse_fixes_trusts_the_published_covariance() {
@@ -143,7 +143,7 @@ fn an_ekf_fusing_the_twist_with_sparse_fixes_trusts_the_published_covariance() {
     let mut args = vec![
         script.to_str().unwrap(),
         "--constant-std",
-        "0.462",
+        "0.454",
         "--json",
         "-",
     ];
