@@ -138,12 +138,17 @@ fn an_ekf_fusing_the_twist_with_sparse_fixes_trusts_the_published_covariance() {
         bags.push(out.to_str().unwrap().to_string());
     }
     assert_eq!(bags.len(), 19);
-    // The constant: ronin-resnet's window error s, the twist deviation it published before.
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/fusion_check.py");
+    // The constant: the shipped ronin-resnet's window error s (its weights' pooled window RMSE
+    // over sqrt 2), the twist deviation it published before.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let weights = common::read_json(&root.join("models/ronin-resnet.json"));
+    let rmse = weights["velocity_error"]["rmse"].as_f64().unwrap();
+    let constant = format!("{:.3}", rmse * std::f64::consts::FRAC_1_SQRT_2);
+    let script = root.join("scripts/fusion_check.py");
     let mut args = vec![
         script.to_str().unwrap(),
         "--constant-std",
-        "0.454",
+        &constant,
         "--json",
         "-",
     ];
