@@ -125,6 +125,12 @@ pub struct TrainOptions {
     /// heading error, 2 (1 - cos), of each window (docs/networks.md). Only IONet reads it.
     #[arg(long, default_value_t = 1.0, value_parser = non_negative)]
     heading_weight: f64,
+    /// Add this times each dense window's squared speed error to the MSE: the MSE alone lets a
+    /// window whose speed the network cannot read regress toward slower, and a walk integrated
+    /// from such windows comes out short. Not for IONet, whose loss has the term; 0: the
+    /// paper's recipe.
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
+    speed_weight: f64,
 }
 
 impl From<TrainOptions> for TrainConfig {
@@ -160,6 +166,7 @@ impl From<TrainOptions> for TrainConfig {
             legs_per_group: o.legs_per_group,
             canonical_yaw: o.canonical_yaw,
             heading_weight: o.heading_weight,
+            speed_weight: o.speed_weight,
             pipeline: PipelineConfig::default(),
         }
     }

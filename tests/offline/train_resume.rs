@@ -68,6 +68,7 @@ fn config(root: &Path) -> TrainConfig {
         leg_groups: 4,
         legs_per_group: 4,
         heading_weight: 1.0,
+        speed_weight: 0.0,
         canonical_yaw: false,
     }
 }

@@ -26,8 +26,8 @@ pub(super) fn turn_back(v: Tensor<2>, headings: &Tensor<2>) -> Tensor<2> {
     )
 }
 
-/// The loss on dense windows of what `net` regresses against their velocities `y`: the MSE,
-/// or IONet's polar loss.
+/// The loss on dense windows of what `net` regresses against their velocities `y`: the MSE
+/// plus `speed_weight` times the mean squared speed error, or IONet's polar loss.
 pub(super) fn dense_loss(
     net: &VelocityNet,
     regressed: Tensor<2>,
@@ -36,8 +36,21 @@ pub(super) fn dense_loss(
 ) -> Tensor<1> {
     match net {
         VelocityNet::IoNet(_) => polar_loss(regressed, y, config.heading_weight),
-        _ => MseLoss::new().forward(regressed, y, Reduction::Mean),
+        _ => mse_and_speed(regressed, y, config.speed_weight),
     }
+}
+
+/// The MSE of velocities `[windows, 2]` plus `speed_weight` times the mean squared error of
+/// their norms.
+fn mse_and_speed(v: Tensor<2>, y: Tensor<2>, speed_weight: f64) -> Tensor<1> {
+    if speed_weight == 0.0 {
+        return MseLoss::new().forward(v, y, Reduction::Mean);
+    }
+    // The small floor keeps the norm's gradient finite at rest.
+    let speed = |v: Tensor<2>| v.powi_scalar(2).sum_dim(1).add_scalar(1e-9).sqrt();
+    let speed_error = speed(v.clone()) - speed(y.clone());
+    MseLoss::new().forward(v, y, Reduction::Mean)
+        + speed_error.powi_scalar(2).mean().mul_scalar(speed_weight)
 }
 
 /// The leg loss of `velocities` (the batch's leg windows, `[windows, 2]`): per group of legs,
@@ -107,6 +120,26 @@ mod tests {
     use nalgebra::{Rotation2, UnitComplex};
 
     use super::*;
+
+    /// A velocity turned costs the MSE only; one shortened costs the speed term as well.
+    #[test]
+    fn the_speed_term_charges_a_short_velocity_not_a_turned_one() {
+        let device = crate::training_device();
+        let rows =
+            |r: [f32; 4]| Tensor::<2>::from_data(TensorData::new(r.to_vec(), [2, 2]), &device);
+        let loss = |v, w| {
+            mse_and_speed(v, rows([1.0, 0.0, 0.0, 2.0]), w)
+                .into_scalar::<f32>()
+                .to_f64()
+        };
+        let turned = rows([0.0, 1.0, 2.0, 0.0]);
+        let short = rows([0.5, 0.0, 0.0, 2.0]);
+        assert!((loss(turned.clone(), 2.0) - 2.5).abs() < 1e-5);
+        assert!((loss(turned, 0.0) - 2.5).abs() < 1e-5);
+        // MSE 0.25 / 4 components; speeds off by 0.5 and 0, squared and averaged: 0.125.
+        assert!((loss(short.clone(), 2.0) - (0.0625 + 0.25)).abs() < 1e-5);
+        assert!((loss(short, 0.0) - 0.0625).abs() < 1e-5);
+    }
 
     /// Two bags' legs: the first predicted exactly but turned 0.7 rad (the unknown yaw, which
     /// costs nothing), the second half as long as the truth and turned a quarter. Each window's

@@ -112,6 +112,10 @@ pub struct TrainConfig {
     /// IONet's heading term's weight in its [`crate::ionet::polar_loss`].
     #[serde(default = "default_heading_weight")]
     pub heading_weight: f64,
+    /// The weight of the squared speed error beside the dense MSE ([`loss::dense_loss`]); 0 in
+    /// the paper's recipe.
+    #[serde(default)]
+    pub speed_weight: f64,
 }
 
 impl TrainConfig {
