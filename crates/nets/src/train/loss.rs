@@ -43,14 +43,16 @@ pub(super) fn dense_loss(
 /// The MSE of velocities `[windows, 2]` plus `speed_weight` times the mean squared error of
 /// their norms.
 fn mse_and_speed(v: Tensor<2>, y: Tensor<2>, speed_weight: f64) -> Tensor<1> {
+    let mse = MseLoss::new().forward(v.clone(), y.clone(), Reduction::Mean);
     if speed_weight == 0.0 {
-        return MseLoss::new().forward(v, y, Reduction::Mean);
+        return mse;
     }
     // The small floor keeps the norm's gradient finite at rest.
     let speed = |v: Tensor<2>| v.powi_scalar(2).sum_dim(1).add_scalar(1e-9).sqrt();
-    let speed_error = speed(v.clone()) - speed(y.clone());
-    MseLoss::new().forward(v, y, Reduction::Mean)
-        + speed_error.powi_scalar(2).mean().mul_scalar(speed_weight)
+    mse + (speed(v) - speed(y))
+        .powi_scalar(2)
+        .mean()
+        .mul_scalar(speed_weight)
 }
 
 /// The leg loss of `velocities` (the batch's leg windows, `[windows, 2]`): per group of legs,
