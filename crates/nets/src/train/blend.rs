@@ -58,8 +58,11 @@ pub fn blend(
             w.leg_loss, w.ate, w.distance_ratio
         )
     });
+    let speed = v
+        .speed_ratio
+        .map_or(String::new(), |r| format!(", speed ratio {r:.3}"));
     let line = format!(
-        "t {t}: val loss {:.4}, dense ATE {:.3} m, vel RMSE {:.3} m/s{waypoints}",
+        "t {t}: val loss {:.4}, dense ATE {:.3} m, vel RMSE {:.3} m/s{speed}{waypoints}",
         v.loss, v.ate, v.vel_rmse
     );
     if let Some(training) = info.training.as_object_mut() {
@@ -70,6 +73,7 @@ pub fn blend(
                 "val_loss": v.loss,
                 "val_ate_mean_m": v.ate,
                 "val_vel_rmse_mean": v.vel_rmse,
+                "val_speed_ratio": v.speed_ratio,
                 "val_waypoints": v.waypoints,
             }),
         );

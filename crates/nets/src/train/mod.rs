@@ -206,6 +206,9 @@ pub struct EpochLog {
     pub val_loss: f64,
     pub val_ate: f64,
     pub val_vel_rmse: f64,
+    /// The dense windows' predicted speed along their true direction over their true speed.
+    #[serde(default)]
+    pub val_speed_ratio: Option<f64>,
     pub learning_rate: f64,
     pub seconds: f64,
     /// On the waypoint validation bags: the leg loss, the mean waypoint ATE and the median
@@ -229,8 +232,11 @@ impl EpochLog {
                 w.leg_loss, w.ate, w.distance_ratio
             )
         });
+        let speed = self
+            .val_speed_ratio
+            .map_or(String::new(), |r| format!("  speed x{r:.2}"));
         format!(
-            "epoch {:>3}/{epochs}  train {:.6}  val {:.6}  val ATE {:.3} m  val vel RMSE {:.4} m/s{waypoints}  lr {:.0e}  {:.0} s",
+            "epoch {:>3}/{epochs}  train {:.6}  val {:.6}  val ATE {:.3} m  val vel RMSE {:.4} m/s{speed}{waypoints}  lr {:.0e}  {:.0} s",
             self.epoch + 1,
             self.train_loss,
             self.val_loss,
@@ -558,6 +564,7 @@ impl Run {
             val_loss: v.loss,
             val_ate: v.ate,
             val_vel_rmse: v.vel_rmse,
+            val_speed_ratio: v.speed_ratio,
             learning_rate: state.learning_rate,
             seconds: state.seconds,
             val_waypoints: v.waypoints,
@@ -572,6 +579,7 @@ impl Run {
                 "val_loss": v.loss,
                 "val_ate_mean_m": v.ate,
                 "val_vel_rmse_mean": v.vel_rmse,
+                "val_speed_ratio": v.speed_ratio,
                 "val_waypoints": v.waypoints,
                 "config": config,
             }),
