@@ -131,6 +131,11 @@ pub struct TrainOptions {
     /// paper's recipe.
     #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
     speed_weight: f64,
+    /// Dropout of the network's head (RoNIN-ResNet's two FC layers, the paper network's pooled
+    /// features, RoNIN-TCN's blocks), 0-1; none: the architecture's default (0.5, 0.5, 0.2),
+    /// also when --init weights were trained with another.
+    #[arg(long, value_parser = share)]
+    dropout: Option<f64>,
 }
 
 impl From<TrainOptions> for TrainConfig {
@@ -280,6 +285,14 @@ pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
     let mut config = TrainConfig::from(args.options.clone());
     if let Architecture::Res2netCbam(c) = &config.architecture {
         config.architecture = Architecture::Res2netCbam(c.clone().with_cbam(args.cbam));
+    }
+    if let Some(p) = args.options.dropout {
+        config.architecture = config.architecture.with_dropout(p).ok_or_else(|| {
+            CliError::Usage(format!(
+                "--dropout: {} has no dropout",
+                config.architecture.name()
+            ))
+        })?;
     }
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

@@ -42,6 +42,27 @@ impl Architecture {
         }
     }
 
+    /// The same network with its dropout at `p`; `None` for those without dropout.
+    pub fn with_dropout(&self, p: f64) -> Option<Architecture> {
+        match self {
+            Architecture::RoninResnet(c) => {
+                Some(Architecture::RoninResnet(c.clone().with_dropout(p)))
+            }
+            Architecture::Res2netCbam(c) => {
+                Some(Architecture::Res2netCbam(c.clone().with_dropout(p)))
+            }
+            Architecture::RoninTcn(c) => Some(Architecture::RoninTcn(c.clone().with_dropout(p))),
+            Architecture::RoninLstm(_) | Architecture::Ionet(_) => None,
+        }
+    }
+
+    /// Whether weights of `other` load into this network: dropout holds no tensor, so a
+    /// fine-tune may change it.
+    fn same_tensors(&self, other: &Architecture) -> bool {
+        let bare = |a: &Architecture| a.with_dropout(0.0).unwrap_or_else(|| a.clone());
+        bare(self) == bare(other)
+    }
+
     /// Each network by its name, at its default configuration.
     pub fn defaults() -> [Architecture; 5] {
         [
@@ -175,21 +196,31 @@ pub fn load(
             expected: expected.into(),
         });
     }
+    let net = build(path, &info.architecture, device)?;
+    Ok((net, info))
+}
+
+/// `architecture` with the tensors of `path`, in f32.
+fn build(
+    path: &Path,
+    architecture: &Architecture,
+    device: &Device,
+) -> Result<VelocityNet, WeightsError> {
     // Loaded as stored (f16), then cast: `DTypePolicy::CastToModule` reads each parameter's
     // dtype by materialising it, so the network was first initialised at random, 40 % of a
     // paper-net replay's start-up.
     let record = ModuleRecord::load(path)
         .map_err(|e| invalid(path, e))?
         .with_dtype_policy(DTypePolicy::FromRecord);
-    let net = info
-        .architecture
+    let net = architecture
         .init(device)
         .try_load_record(record)
         .map_err(|e| invalid(path, format!("does not match its architecture: {e}")))?;
-    Ok((net.map(&mut Cast(DType::F32)), info))
+    Ok(net.map(&mut Cast(DType::F32)))
 }
 
-/// Loads weights of exactly `architecture` for training on from them (fine-tuning): loaded and
+/// Loads weights of `architecture` (its dropout may differ) for training on from them
+/// (fine-tuning): loaded and
 /// cast on the inference device, moved to `device` (before autodiff: a move on the autodiff
 /// device would be a tracked operation, the parameters no longer leaves), then tracked.
 pub fn load_trainable(
@@ -197,8 +228,15 @@ pub fn load_trainable(
     architecture: &Architecture,
     device: &Device,
 ) -> Result<VelocityNet, WeightsError> {
-    let (net, info) = load(path, architecture.name(), &super::inference_device())?;
-    if info.architecture != *architecture {
+    let info = load_info(path)?;
+    if info.architecture.name() != architecture.name() {
+        return Err(WeightsError::WrongNetwork {
+            path: path.to_path_buf(),
+            found: info.architecture.name().into(),
+            expected: architecture.name().into(),
+        });
+    }
+    if !info.architecture.same_tensors(architecture) {
         return Err(invalid(
             path,
             format!(
@@ -207,6 +245,8 @@ pub fn load_trainable(
             ),
         ));
     }
+    // Built as this run's architecture: its dropout, where it differs from the file's.
+    let net = build(path, architecture, &super::inference_device())?;
     let net = if *device == super::inference_device() {
         net
     } else {
@@ -268,7 +308,7 @@ pub fn interpolate(
     let device = super::inference_device();
     let (net_a, info_a) = load(a_path, expected, &device)?;
     let (net_b, info_b) = load(b, expected, &device)?;
-    if info_a.architecture != info_b.architecture {
+    if !info_a.architecture.same_tensors(&info_b.architecture) {
         return Err(invalid(
             b,
             format!(
@@ -368,7 +408,8 @@ mod tests {
     }
 
     /// Each stored (f16) tensor moves the asked share of the way; t = 0 and 1 give back the ends;
-    /// weights of another configuration or input convention are refused.
+    /// weights of another configuration or input convention are refused, of another dropout
+    /// not.
     #[test]
     fn interpolation_moves_every_tensor_the_asked_share() {
         let dir = tempfile::tempdir().unwrap();
@@ -405,6 +446,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("another configuration"), "{err}");
+        // Dropout holds no tensor: weights fine-tuned with another blend and train on.
+        let undropped = saved(dir.path(), "d.bpk", &config.clone().with_dropout(0.0), 4);
+        assert!(interpolate((&a, "ronin-tcn"), &undropped, 0.5).is_ok());
+        let device = crate::inference_device();
+        let architecture = Architecture::RoninTcn(config.clone().with_dropout(0.0));
+        assert!(load_trainable(&a, &architecture, &device).is_ok());
+        let err = load_trainable(
+            &a,
+            &Architecture::RoninTcn(config.clone().with_channels(vec![5, 3])),
+            &device,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("another configuration"), "{err}");
+        assert!(
+            Architecture::RoninLstm(crate::RoninLstmConfig::new())
+                .with_dropout(0.0)
+                .is_none()
+        );
         let mut info = load_info(&b).unwrap();
         info.canonical_yaw = true;
         std::fs::write(info_path(&b), serde_json::to_string(&info).unwrap()).unwrap();
