@@ -182,12 +182,8 @@ pub fn load_info(path: &Path) -> Result<WeightsInfo, WeightsError> {
     serde_json::from_str(&text).map_err(|e| invalid(&info, e))
 }
 
-/// Loads weights for the `expected` network (by name) onto `device`, in f32.
-pub fn load(
-    path: &Path,
-    expected: &str,
-    device: &Device,
-) -> Result<(VelocityNet, WeightsInfo), WeightsError> {
+/// The record of weights for the `expected` network (by name).
+fn info_of(path: &Path, expected: &str) -> Result<WeightsInfo, WeightsError> {
     let info = load_info(path)?;
     if info.architecture.name() != expected {
         return Err(WeightsError::WrongNetwork {
@@ -196,6 +192,16 @@ pub fn load(
             expected: expected.into(),
         });
     }
+    Ok(info)
+}
+
+/// Loads weights for the `expected` network (by name) onto `device`, in f32.
+pub fn load(
+    path: &Path,
+    expected: &str,
+    device: &Device,
+) -> Result<(VelocityNet, WeightsInfo), WeightsError> {
+    let info = info_of(path, expected)?;
     let net = build(path, &info.architecture, device)?;
     Ok((net, info))
 }
@@ -220,22 +226,15 @@ fn build(
 }
 
 /// Loads weights of `architecture` (its dropout may differ) for training on from them
-/// (fine-tuning): loaded and
-/// cast on the inference device, moved to `device` (before autodiff: a move on the autodiff
-/// device would be a tracked operation, the parameters no longer leaves), then tracked.
+/// (fine-tuning): loaded and cast on the inference device, moved to `device` (before autodiff: a
+/// move on the autodiff device would be a tracked operation, the parameters no longer leaves),
+/// then tracked.
 pub fn load_trainable(
     path: &Path,
     architecture: &Architecture,
     device: &Device,
 ) -> Result<VelocityNet, WeightsError> {
-    let info = load_info(path)?;
-    if info.architecture.name() != architecture.name() {
-        return Err(WeightsError::WrongNetwork {
-            path: path.to_path_buf(),
-            found: info.architecture.name().into(),
-            expected: architecture.name().into(),
-        });
-    }
+    let info = info_of(path, architecture.name())?;
     if !info.architecture.same_tensors(architecture) {
         return Err(invalid(
             path,

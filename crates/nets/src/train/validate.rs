@@ -182,9 +182,10 @@ const WALKING: f64 = 0.2;
 fn along_track(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> (f64, f64) {
     pairs
         .iter()
-        .filter(|(_, t)| t.norm() > WALKING)
-        .fold((0.0, 0.0), |(along, speed), (v, t)| {
-            (along + v.dot(t) / t.norm(), speed + t.norm())
+        .map(|(v, t)| (v, t, t.norm()))
+        .filter(|&(_, _, speed)| speed > WALKING)
+        .fold((0.0, 0.0), |(along, total), (v, t, speed)| {
+            (along + v.dot(t) / speed, total + speed)
         })
 }
 
