@@ -17,6 +17,9 @@
 //! (`vdpbf16ps`: two multiply-adds per lane per instruction, on the same pipes and at the same
 //! rate as the f32 FMA, measured here 116 against 54 GFLOP/s on one core): weights and
 //! activations are rounded to bf16 (8 significant bits) as they are packed, the sums stay f32.
+//! [`Precision::Bf16`] gives the same products on any CPU: where the hardware lacks them they
+//! are emulated, both operands rounded to bf16 the same way and summed by the f32 kernels, so an
+//! AVX2 machine checks what a BF16 one publishes.
 
 /// Rows of C per tile (broadcast operands).
 const MR: usize = 6;
@@ -33,6 +36,9 @@ pub struct Packed {
     depth: usize,
     kernel: Kernel,
     layout: Layout,
+    /// Emulated bf16: the layout holds the weights rounded to bf16, and each product's right
+    /// operand (the activations) is rounded as it goes in.
+    rounds_right: bool,
 }
 
 /// The matrix kernel that runs the products.
@@ -146,6 +152,9 @@ pub enum Precision {
     /// bf16 products where the CPU has AVX512_BF16 and the AVX-512 kernel runs, else f32.
     #[default]
     Auto,
+    /// bf16 products on every kernel: in hardware where `Auto` has them, else emulated (both
+    /// operands rounded to bf16 as the hardware kernel rounds them, f32 sums; slower than f32).
+    Bf16,
     /// f32 products (weights of narrow products in f16).
     F32,
 }
@@ -156,8 +165,9 @@ impl std::str::FromStr for Precision {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "auto" => Ok(Precision::Auto),
+            "bf16" => Ok(Precision::Bf16),
             "f32" => Ok(Precision::F32),
-            _ => Err(format!("unknown precision {s:?} (auto or f32)")),
+            _ => Err(format!("unknown precision {s:?} (auto, bf16 or f32)")),
         }
     }
 }
@@ -166,15 +176,21 @@ impl std::fmt::Display for Precision {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             Precision::Auto => "auto",
+            Precision::Bf16 => "bf16",
             Precision::F32 => "f32",
         })
     }
 }
 
 impl Precision {
-    /// Whether products by `kernel` run in bf16 here.
+    /// Whether products by `kernel` run in bf16 on the hardware here.
     fn bf16(self, kernel: Kernel) -> bool {
-        self == Precision::Auto && kernel == Kernel::Avx512 && avx512_bf16()
+        self != Precision::F32 && kernel == Kernel::Avx512 && avx512_bf16()
+    }
+
+    /// Whether products by `kernel` emulate bf16 here (the hardware lacks it).
+    pub fn emulates_bf16(self, kernel: Kernel) -> bool {
+        self == Precision::Bf16 && !self.bf16(kernel)
     }
 }
 
@@ -200,6 +216,15 @@ impl Packed {
         assert_eq!(a.len(), rows * depth);
         let kernel = options.kernel;
         assert!(kernel.available(), "kernel {kernel} on a CPU without it");
+        let rounds_right = options.precision.emulates_bf16(kernel);
+        let rounded: Vec<f32>;
+        let a = if rounds_right {
+            // f16 panels hold these exactly where f16 held the weights (every weights file's).
+            rounded = a.iter().map(|&v| bf16(v).to_f32()).collect();
+            &rounded
+        } else {
+            a
+        };
         let layout = if kernel == Kernel::Portable {
             Layout::RowMajor(a.to_vec())
         } else if options.precision.bf16(kernel) {
@@ -231,6 +256,7 @@ impl Packed {
             depth,
             kernel,
             layout,
+            rounds_right,
         }
     }
 
@@ -268,9 +294,15 @@ fn avx512_bf16() -> bool {
     return false;
 }
 
-/// Two values as the kernel's bf16 pair, rounded to nearest even as `vcvtne2ps2bf16` does.
+/// Rounded to nearest even as `vcvtne2ps2bf16` does (which also flushes subnormals, under
+/// 1.2e-38, to zero: no weight or activation is that small).
+fn bf16(v: f32) -> half::bf16 {
+    half::bf16::from_f32(v)
+}
+
+/// Two values as the kernel's bf16 pair.
 fn bf16_pair(low: f32, high: f32) -> u32 {
-    let b = |v: f32| u32::from(half::bf16::from_f32(v).to_bits());
+    let b = |v: f32| u32::from(bf16(v).to_bits());
     b(low) | b(high) << 16
 }
 
@@ -298,6 +330,34 @@ pub fn matmul_acc(
 ) {
     assert!(dst.len() == m * n && b.len() == k * n);
     assert!(kernel.available(), "kernel {kernel} on a CPU without it");
+    match a {
+        Left::Packed(p) if p.rounds_right => ROUNDED.with_borrow_mut(|rounded| {
+            rounded.clear();
+            rounded.extend(b.iter().map(|&v| bf16(v).to_f32()));
+            product(dst, a, rounded, m, k, n, kernel, threads);
+        }),
+        _ => product(dst, a, b, m, k, n, kernel, threads),
+    }
+}
+
+thread_local! {
+    /// The activations rounded to bf16 for an emulated product, kept between products as the
+    /// packing buffers are.
+    static ROUNDED: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// [`matmul_acc`] with the operands as the kernel takes them.
+#[allow(clippy::too_many_arguments)]
+fn product(
+    dst: &mut [f32],
+    a: Left<'_>,
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    kernel: Kernel,
+    threads: bool,
+) {
     let (plain, weights) = match a {
         Left::Plain(a) => (Some(a), Weights::Given),
         Left::Packed(p) => {
@@ -1159,10 +1219,15 @@ mod tests {
             let (a, b, start) = (v(m * k), v(k * n), v(m * n));
             let want = naive(&a, &b, m, k, n);
             for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
-                let packed = [Precision::F32, Precision::Auto]
+                let packed = [Precision::F32, Precision::Auto, Precision::Bf16]
                     .map(|precision| Packed::new(&a, m, k, Options { kernel, precision }));
-                let [f32, auto] = &packed;
-                for given in [Left::Plain(&a), Left::Packed(f32), Left::Packed(auto)] {
+                let [f32, auto, bf16] = &packed;
+                for given in [
+                    Left::Plain(&a),
+                    Left::Packed(f32),
+                    Left::Packed(auto),
+                    Left::Packed(bf16),
+                ] {
                     for threads in [false, true] {
                         let mut c = start.clone();
                         matmul_acc(&mut c, given, &b, m, k, n, kernel, threads);
@@ -1178,6 +1243,115 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// bf16 products, in hardware or emulated, are the exact products of both operands rounded
+    /// to bf16 (8 significant bits), summed in f32: within f32's summation bound of that, and
+    /// off the unrounded product by far more. Both hold on every kernel, so where the hardware
+    /// runs too the two agree within twice the bound: `2 k 2^-24 sum |a b|` an element.
+    #[test]
+    fn bf16_products_round_both_operands_and_sum_in_f32() {
+        let (m, k, n) = (70, 700, 90);
+        // Values with more bits than bf16 keeps, over three orders of magnitude.
+        let v = |len: usize, salt: usize| -> Vec<f32> {
+            (0..len)
+                .map(|i| {
+                    let x = ((i * 7919 + salt * 104_729) % 10_007) as f32 / 10_007.0;
+                    (x - 0.5) * 10f32.powi((i % 3) as i32 - 1) + 1e-4
+                })
+                .collect()
+        };
+        let (a, b) = (v(m * k, 1), v(k * n, 2));
+        let round = |x: &[f32]| -> Vec<f32> { x.iter().map(|&v| bf16(v).to_f32()).collect() };
+        let want = naive(&round(&a), &round(&b), m, k, n);
+        let unrounded = naive(&a, &b, m, k, n);
+        let bound: Vec<f64> = (0..m * n)
+            .map(|e| {
+                let (i, j) = (e / n, e % n);
+                let sum: f64 = (0..k)
+                    .map(|p| (a[i * k + p] * b[p * n + j]).abs() as f64)
+                    .sum();
+                k as f64 * 2f64.powi(-24) * sum
+            })
+            .collect();
+        let mut results = Vec::new();
+        for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
+            let options = Options {
+                kernel,
+                precision: Precision::Bf16,
+            };
+            // Wide (as it stands) and narrow (transposed) products.
+            for (rows, cols) in [(m, n), (m, 3)] {
+                let b = &b[..];
+                let b: Vec<f32> = (0..k)
+                    .flat_map(|p| b[p * n..p * n + cols].to_vec())
+                    .collect();
+                let mut c = vec![0.0; rows * cols];
+                let packed = Packed::new(&a[..rows * k], rows, k, options);
+                matmul_acc(
+                    &mut c,
+                    Left::Packed(&packed),
+                    &b,
+                    rows,
+                    k,
+                    cols,
+                    kernel,
+                    true,
+                );
+                let (mut rounded_sq, mut unrounded_sq) = (0.0, 0.0);
+                for (e, got) in c.iter().enumerate() {
+                    let at = (e / cols) * n + e % cols;
+                    let err = (*got as f64 - want[at]).abs();
+                    assert!(
+                        err <= bound[at],
+                        "{kernel} {rows}x{cols} at {e}: {got} vs {}",
+                        want[at]
+                    );
+                    rounded_sq += err * err;
+                    unrounded_sq += (*got as f64 - unrounded[at]).powi(2);
+                }
+                // The rounding, not the sums, is what moves the result: off the unrounded
+                // product by over 1000 times as much RMS (measured 3e4 on avx2 and portable).
+                assert!(
+                    unrounded_sq > 1e6 * rounded_sq,
+                    "{kernel} {rows}x{cols}: {unrounded_sq} vs {rounded_sq}"
+                );
+                results.push((kernel, rows, cols, c));
+            }
+        }
+        for (kernel, rows, cols, c) in &results {
+            for (other, r2, c2, d) in &results {
+                if (rows, cols) == (r2, c2) {
+                    for (e, (x, y)) in c.iter().zip(d).enumerate() {
+                        let at = (e / cols) * n + e % cols;
+                        let diff = (*x as f64 - *y as f64).abs();
+                        assert!(
+                            diff <= 2.0 * bound[at],
+                            "{kernel} vs {other} at {e}: {x} vs {y}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_is_a_precision_on_every_kernel() {
+        assert_eq!("bf16".parse::<Precision>().unwrap(), Precision::Bf16);
+        assert_eq!(Precision::Bf16.to_string(), "bf16");
+        assert!(
+            "f16"
+                .parse::<Precision>()
+                .unwrap_err()
+                .contains("auto, bf16 or f32")
+        );
+        for kernel in Kernel::ALL {
+            // Emulated exactly where the hardware products do not run; never for the others.
+            assert_eq!(Precision::Bf16.emulates_bf16(kernel), !kernel.bf16());
+            assert!(
+                !Precision::Auto.emulates_bf16(kernel) && !Precision::F32.emulates_bf16(kernel)
+            );
         }
     }
 

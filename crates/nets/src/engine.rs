@@ -602,11 +602,6 @@ impl Runner {
         Runner::choose(name.trim())
     }
 
-    /// Whether the default precision multiplies in bf16 here.
-    pub fn bf16(self) -> bool {
-        matches!(self, Runner::Engine(k) if k.bf16())
-    }
-
     /// Every runner this CPU has.
     pub fn available() -> impl Iterator<Item = Runner> {
         Kernel::ALL
