@@ -56,6 +56,8 @@ inertial_odometry:
       # auto: INERTIAL_ODOMETRY_KERNEL if set, else the fastest this CPU has (avx512, avx2,
       # portable); burn: burn's own modules (the reference, slower).
       kernel: auto
-      precision: auto       # auto: bf16 products where AVX512_BF16 and the avx512 kernel run; f32
+      # auto: bf16 products where AVX512_BF16 and the avx512 kernel run, else f32; bf16: those
+      # products on every kernel (emulated, slower, where the CPU lacks them); f32.
+      precision: auto
       yaw_ensemble: 4       # velocities averaged over the input turned by 360/N degree steps
       yaw_mode: cycle       # cycle: one turn a window, the last N averaged; each: N passes a window

@@ -269,6 +269,9 @@ impl Params {
         if self.inference.yaw_ensemble == 0 {
             return Err("inference.yaw_ensemble must be >= 1".into());
         }
+        self.inference
+            .check()
+            .map_err(|e| format!("inference.precision: {e}"))?;
         if self.output.velocity_std.is_nan() || self.output.velocity_std < 0.0 {
             return Err("output.velocity_std must be >= 0 (0: the source's measured error)".into());
         }
@@ -393,6 +396,11 @@ mod tests {
                 .contains("inference.yaw_ensemble must be >= 1"),
             "{e}"
         );
+        let f = write(
+            "inertial_odometry:\n  ros__parameters:\n    inference: {kernel: burn, precision: bf16}\n",
+        );
+        let e = Params::load(f.path(), DEFAULT_NODE_NAME).unwrap_err();
+        assert!(e.to_string().contains("burn multiplies in f32"), "{e}");
         let over = [(
             "inference.yaw_mode".to_string(),
             yaml_serde::Value::from("each"),

@@ -79,7 +79,8 @@ pub struct Engine {
     #[arg(long)]
     pub kernel: Option<String>,
     /// What the networks multiply in: auto (bf16 products, f32 sums, where the CPU has
-    /// AVX512_BF16 and the avx512 kernel runs; else f32) or f32. [default: auto]
+    /// AVX512_BF16 and the avx512 kernel runs; else f32), bf16 (those products on every kernel,
+    /// emulated where the CPU lacks them: what a BF16 machine publishes) or f32. [default: auto]
     #[arg(long)]
     pub precision: Option<Precision>,
     /// Average the networks' velocities over the input turned about the vertical by 360/N
@@ -107,7 +108,7 @@ impl Engine {
         }
         inference.precision = self.precision.unwrap_or(inference.precision);
         inference.yaw_mode = self.yaw_mode.unwrap_or(inference.yaw_mode);
-        Ok(())
+        inference.check().map_err(CliError::Usage)
     }
 }
 

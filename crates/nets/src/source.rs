@@ -44,6 +44,20 @@ impl Default for Inference {
     }
 }
 
+impl Inference {
+    /// burn's modules multiply in f32 only: bf16 asked of them is an error, not a quiet f32.
+    pub fn check(&self) -> Result<(), String> {
+        if self.kernel == Runner::Burn && self.precision == Precision::Bf16 {
+            return Err(
+                "precision bf16 needs an engine kernel (auto, avx512, avx2 or portable): \
+                        burn multiplies in f32"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Where the yaw ensemble's N turns go.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum YawMode {
