@@ -218,40 +218,50 @@ fn shipped_weights_load_and_run() {
     }
 }
 
-/// The default precision (bf16 products where the CPU has AVX512_BF16) keeps the shipped
-/// networks' output on a real bag: every velocity within 3 cm/s of the f32 products' and their
-/// RMS under 1 cm/s (measured on today's weights: at most 2.6, RMS 0.61 for the paper network;
-/// the weights of 2026-12-15 gave 1.3 and 0.3), the velocity RMSE within 2 % and the integrated
-/// ATE and RTE within 3 %.
+/// bf16 products (the default where the CPU has AVX512_BF16) must not change what the node
+/// publishes by more than a small share of the networks' own error. This runs on every CPU:
+/// where the hardware lacks bf16 the products are emulated (`Precision::Bf16`), so a weights
+/// change cannot pass unchecked on an AVX2 machine.
+///
+/// Per window the bound is direct: pooled over all 12 Tyrex val bags, the velocity may move by
+/// at most 5 cm/s and by 1 cm/s RMS, against the networks' own window error of 0.37-0.38 m/s
+/// RMS (measured 2026-12-24, emulated: at most 1.5 / 2.0 cm/s, RMS 0.20 / 0.35 cm/s, for
+/// RoNIN-ResNet / the paper network). The ATE and RTE of one bag integrate those differences
+/// over minutes and move by chance (up to 1.3 % here; 4 % for one bag's RTE in hardware with
+/// single passes), so they are bounded where a user reads them, as means over the val bags:
+/// within 2 % of f32's (measured: under 0.1 %; the table is in `docs/performance.md`). Where the
+/// hardware runs, the emulation must reproduce it: per window within a tenth of bf16's own
+/// RMS effect, since the two differ only in the order of f32 sums.
 #[test]
 #[ignore = "full tier: ../shared/data"]
 fn bf16_products_keep_the_shipped_networks_output() {
     use inertial_odometry::bag::Bag;
     use inertial_odometry::bag::Topics;
-    use inertial_odometry::nets::sgemm::Precision;
-    use inertial_odometry::nets::source::Inference;
+    use inertial_odometry::nets::sgemm::{Kernel, Precision};
+    use inertial_odometry::nets::source::{Inference, Runner};
     use inertial_odometry::params::Params;
-    use inertial_odometry::replay::replay;
+    use inertial_odometry::pipeline::PipelineConfig;
+    use inertial_odometry::replay::{Run, replay};
     use inertial_odometry::velocity::Method;
-    if !Inference::default().kernel.bf16() {
-        // Both runs would multiply in f32: nothing to compare. Said, not passed silently.
-        eprintln!("bf16_products_keep_the_shipped_networks_output: not run, no AVX512_BF16 here");
-        return;
-    }
-    let bag = Bag::open(&common::val_bags()[0]).unwrap();
-    let run = |precision: Precision| {
+    let methods = [Method::RoninResnet.into(), Method::Res2netCbam.into()];
+    let run = |bag: &Bag, precision: Precision, kernel: Runner| -> Vec<Run> {
+        // The node's defaults, so what is compared is what it publishes, but for batches of
+        // 64 windows as replay runs them (the same outputs to float rounding, 10 times faster).
+        let defaults = Params::default();
         let params = Params {
-            // One pass a window: the ensemble would only average the same comparison.
             inference: Inference {
                 precision,
-                yaw_ensemble: 1,
-                ..Inference::default()
+                kernel,
+                ..defaults.inference
             },
-            ..Params::default()
+            pipeline: PipelineConfig {
+                batch: 64,
+                ..defaults.pipeline
+            },
+            ..defaults
         };
-        let methods = [Method::RoninResnet.into(), Method::Res2netCbam.into()];
         replay(
-            &bag,
+            bag,
             &Topics::default(),
             params.setup(&methods).unwrap(),
             &common::keep_estimates(),
@@ -261,44 +271,98 @@ fn bf16_products_keep_the_shipped_networks_output() {
         .unwrap()
         .runs
     };
-    let (auto, exact) = (run(Precision::Auto), run(Precision::F32));
-    for (a, f) in auto.iter().zip(&exact) {
+    let default = Inference::default().kernel;
+    let Runner::Engine(kernel) = default else {
+        panic!("the default runner is the engine")
+    };
+    let how = if Precision::Bf16.emulates_bf16(kernel) {
+        "emulated"
+    } else {
+        "in hardware"
+    };
+    let differences = |a: &Run, f: &Run| -> Vec<f64> {
         assert_eq!(a.estimates.len(), f.estimates.len());
-        assert!(a.estimates.len() > 2000);
-        let diffs: Vec<f64> = a
-            .estimates
+        a.estimates
             .iter()
             .zip(&f.estimates)
             .map(|(a, f)| (a.velocity - f.velocity).norm())
-            .collect();
-        let worst = diffs.iter().copied().fold(0.0, f64::max);
-        let rms = (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64).sqrt();
-        assert!(
-            worst < 0.03 && rms < 0.01,
-            "{}: worst {worst} rms {rms} m/s",
-            a.method
+            .collect()
+    };
+    let rms = |d: &[f64]| (d.iter().map(|d| d * d).sum::<f64>() / d.len() as f64).sqrt();
+    let mut bags: Vec<_> = std::fs::read_dir(common::tyrex().join("val"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    bags.sort();
+    assert_eq!(bags.len(), 12);
+    // Per network: the window differences, and (ATE, RTE) of bf16 and of f32, per bag.
+    let mut windows = vec![Vec::new(); methods.len()];
+    let mut scores = vec![Vec::new(); methods.len()];
+    for (i, path) in bags.iter().enumerate() {
+        let bag = Bag::open(path).unwrap();
+        let (bf16, exact) = (
+            run(&bag, Precision::Bf16, default),
+            run(&bag, Precision::F32, default),
         );
-        let metrics = |r: &inertial_odometry::replay::Run| {
-            r.evaluation
-                .clone()
-                .unwrap()
-                .unwrap()
-                .score
-                .dense()
-                .unwrap()
-        };
-        let (ma, mf) = (metrics(a), metrics(f));
-        // ATE and RTE integrate the per-window differences above over minutes: 3 % (RoNIN-ResNet's
-        // bf16 ATE ends 0.05 m, 2.6 %, from f32's here; the paper network's RTE 0.05 m, 2.7 %).
-        for (name, x, y, share) in [
-            ("ate", ma.ate, mf.ate, 0.03),
-            ("rte", ma.rte, mf.rte, 0.03),
-            ("vel_rmse", ma.vel_rmse, mf.vel_rmse, 0.02),
-        ] {
+        for (n, (a, f)) in bf16.iter().zip(&exact).enumerate() {
+            let d = differences(a, f);
+            let metrics = |r: &Run| {
+                r.evaluation
+                    .clone()
+                    .unwrap()
+                    .unwrap()
+                    .score
+                    .dense()
+                    .unwrap()
+            };
+            let (ma, mf) = (metrics(a), metrics(f));
+            eprintln!(
+                "{:<40} {:<13} window max {:.4} rms {:.4} m/s, ATE {:.3} / {:.3}, RTE {:.3} / {:.3} m (bf16 / f32)",
+                path.file_name().unwrap().to_string_lossy(),
+                a.method,
+                d.iter().copied().fold(0.0, f64::max),
+                rms(&d),
+                ma.ate,
+                mf.ate,
+                ma.rte,
+                mf.rte
+            );
+            windows[n].extend(d);
+            scores[n].push([ma.ate, mf.ate, ma.rte, mf.rte]);
+        }
+        // Where the hardware runs, the emulation (the same products on the AVX2 kernel) stands
+        // in for it on the first bag.
+        if i == 0 && how == "in hardware" && Kernel::Avx2.available() {
+            let emulated = run(&bag, Precision::Bf16, Runner::Engine(Kernel::Avx2));
+            for ((h, e), f) in bf16.iter().zip(&emulated).zip(&exact) {
+                let (off, effect) = (rms(&differences(h, e)), rms(&differences(h, f)));
+                eprintln!(
+                    "{}: emulated against hardware bf16 rms {off:.5}, bf16 against f32 {effect:.5} m/s",
+                    h.method
+                );
+                assert!(off <= 0.1 * effect, "{}: {off} vs {effect}", h.method);
+            }
+        }
+    }
+    for (n, method) in methods.iter().enumerate() {
+        let d = &windows[n];
+        let (worst, rms) = (d.iter().copied().fold(0.0, f64::max), rms(d));
+        let mean = |k: usize| scores[n].iter().map(|s| s[k]).sum::<f64>() / bags.len() as f64;
+        let [ate, ate_f32, rte, rte_f32] = [0, 1, 2, 3].map(mean);
+        eprintln!(
+            "{method} over {} windows of {} bags, bf16 {how}: window max {worst:.4} rms {rms:.4} m/s; mean ATE {ate:.3} / {ate_f32:.3}, RTE {rte:.3} / {rte_f32:.3} m (bf16 / f32)",
+            d.len(),
+            bags.len()
+        );
+        assert!(d.len() > 12 * 2000);
+        assert!(
+            worst < 0.05 && rms < 0.01,
+            "{method}: worst {worst} rms {rms} m/s"
+        );
+        for (name, x, y) in [("ATE", ate, ate_f32), ("RTE", rte, rte_f32)] {
             assert!(
-                (x - y).abs() <= share * y,
-                "{}: {name} {x} vs {y}",
-                a.method
+                (x - y).abs() <= 0.02 * y,
+                "{method}: mean {name} {x} vs {y}"
             );
         }
     }
