@@ -184,6 +184,20 @@ fn the_readme_main_command_scores_every_method_on_the_real_walk() {
         assert!(text.contains(method), "{method} not in the table:\n{text}");
     }
     assert!(text.contains("waypoint fixes"), "{text}");
+    // The 50 s walk has no 60 s drift to score: `-` in the table, null in the JSON, no NaN.
+    assert!(!text.contains("NaN") && !text.contains("inf"), "{text}");
+    let position = text
+        .lines()
+        .skip_while(|l| !l.starts_with("position calibration"))
+        .find(|l| l.starts_with("pdr"))
+        .unwrap_or_else(|| panic!("no position calibration:\n{text}"));
+    assert!(position.trim_end().ends_with(" -"), "{position}");
+    for summary in report["summary"].as_array().unwrap() {
+        let horizons = summary["position_calibration"].as_array().unwrap();
+        assert_eq!(horizons[2]["horizon_s"], 60.0);
+        assert!(horizons[2]["nees"].is_null(), "{summary}");
+        assert!(horizons[0]["nees"].as_f64().is_some(), "{summary}");
+    }
     // Standing still scores the RMS distance from the first fix: the manifest's 26.282 m.
     assert!(
         (metric("zero", "waypoint_ate") - 26.282).abs() < 5e-4,

@@ -166,7 +166,7 @@ fn table(
     for r in rows {
         out.push_str(&format!("{:<width$}  {:<mw$}", r.bag, r.method));
         for v in metric_values(&r.metrics) {
-            out.push_str(&format!("  {v:>14.3}"));
+            out.push_str(&format!("  {:>14}", figure(v, 3)));
         }
         out.push('\n');
     }
@@ -196,7 +196,10 @@ fn table(
         for i in 0..columns.len() {
             let (mean, median) = mean_median(rows, method, |s| Some(metric_values(s)[i]))
                 .unwrap_or((f64::NAN, f64::NAN));
-            out.push_str(&format!("  {:>17}", format!("{mean:.3} / {median:.3}")));
+            out.push_str(&format!(
+                "  {:>17}",
+                format!("{} / {}", figure(mean, 3), figure(median, 3))
+            ));
         }
         out.push('\n');
     }
@@ -301,16 +304,17 @@ fn calibration(rows: &[Row], kind: Kind) -> String {
         ));
         for method in methods(rows) {
             if let Some(p) = pooled(rows, method) {
+                let share = |k: usize| percent(p.twist.share(k));
                 out.push_str(&format!(
-                    "{method:<mw$}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>9.1}%  {:>9.1}%  {:>9.1}%  {:>8.3}\n",
+                    "{method:<mw$}  {:>8}  {:>10.3}  {:>10.3}  {:>10.3}  {:>10}  {:>10}  {:>10}  {:>8}\n",
                     p.windows,
                     p.rmse,
                     p.std_x,
                     p.std_y,
-                    p.twist.share(1) * 100.0,
-                    p.twist.share(2) * 100.0,
-                    p.twist.share(3) * 100.0,
-                    p.twist.mean(),
+                    share(1),
+                    share(2),
+                    share(3),
+                    figure(p.twist.mean(), 3),
                 ));
             }
         }
@@ -329,10 +333,12 @@ fn calibration(rows: &[Row], kind: Kind) -> String {
             any = true;
             position.push_str(&format!("{method:<mw$}"));
             for c in &p {
-                position.push_str(&format!(
-                    "  {:>16}",
-                    format!("{:.1}% / {:.2}", c.share(1) * 100.0, c.mean())
-                ));
+                // A horizon longer than every walk scores nothing.
+                let cell = match c.errors {
+                    0 => "-".to_string(),
+                    _ => format!("{} / {}", percent(c.share(1)), figure(c.mean(), 2)),
+                };
+                position.push_str(&format!("  {cell:>16}"));
             }
             position.push('\n');
         }
@@ -561,6 +567,23 @@ fn values(rows: &[Row], method: &str, column: usize) -> Vec<f64> {
         .collect()
 }
 
+/// A figure as the tables print it: `-` where nothing was scored (NaN), as JSON says null.
+fn figure(v: f64, decimals: usize) -> String {
+    if v.is_nan() {
+        "-".into()
+    } else {
+        format!("{v:.decimals$}")
+    }
+}
+
+/// A share as a percentage, `-` where nothing was scored.
+fn percent(share: f64) -> String {
+    match figure(share * 100.0, 1).as_str() {
+        "-" => "-".into(),
+        p => format!("{p}%"),
+    }
+}
+
 /// NaN (no velocity window had ground truth) becomes JSON null.
 fn number(v: f64) -> Value {
     serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
@@ -779,16 +802,20 @@ mod tests {
             .skip_while(|l| !l.starts_with("position calibration"))
             .find(|l| l.starts_with("pdr"))
             .unwrap_or_else(|| panic!("{t}"));
-        // 10 s: both components within 1 std (|1.0| <= 1), NEES 1; nothing at 30 and 60 s.
-        assert!(
-            line.contains("100.0% / 1.00") && line.contains("NaN% / NaN"),
-            "{t}"
-        );
+        // 10 s: both components within 1 std (|1.0| <= 1), NEES 1; nothing at 30 and 60 s,
+        // which the table shows as `-` and the JSON as null.
+        let cells: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(cells, ["pdr", "100.0%", "/", "1.00", "-", "-"], "{t}");
+        assert!(!t.contains("NaN"), "{t}");
         let j = json(&rows, &EvalConfig::default(), &[]);
-        let h = &j["summary"][0]["position_calibration"][0];
+        let h = &j["summary"][0]["position_calibration"];
         assert_eq!(
-            (h["horizon_s"].as_f64(), h["nees"].as_f64()),
+            (h[0]["horizon_s"].as_f64(), h[0]["nees"].as_f64()),
             (Some(10.0), Some(1.0))
+        );
+        assert!(
+            h[2]["nees"].is_null() && h[2]["within_std"].is_null(),
+            "{h}"
         );
     }
 
