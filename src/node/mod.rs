@@ -171,6 +171,8 @@ impl Publishers {
 #[allow(clippy::large_enum_variant)] // one lives at a time, on the stack
 enum Event {
     Imu(ros2_client::ReadResult<(msgs::Imu, ros2_client::MessageInfo)>),
+    /// A publisher matched the IMU subscription, the first time.
+    Matched,
     Idle,
     Stop,
 }
@@ -202,7 +204,7 @@ pub fn run(
     let outputs = Outputs::new(&params.output, model);
     let pipeline = Pipeline::new(&params.pipeline, source);
     let names = Names::new(ros);
-    let mut node = join(params, &names, &env)?;
+    let (context, mut node) = join(params, &names, &env)?;
     let (imu, publishers) = endpoints(&mut node, params, &names)?;
     // The spinner serves discovery and the parameter services on its own thread, so they
     // answer while the network runs.
@@ -257,16 +259,20 @@ pub fn run(
     serve(&mut driver, &imu, &node, &names.imu, warning_period, stop);
     let stats = driver.finish();
     info!("stopping: {}", stats.summary());
-    // Dropping the node stops its spinner.
+    // Dropping the node stops its spinner. The participant goes last: the spinner's parameter
+    // services unregister from it as they drop, and a participant already gone logged one
+    // `Cannot remove Reader/Writer` error for each of them.
     drop(imu);
     drop(node);
     let _ = spin_thread.join();
+    drop(context);
     Ok(stats)
 }
 
 /// The node on the network in `env`, its parameters declared and read-only: a set is refused,
-/// with the reason a restart with that value would fail, or else how to restart with it.
-fn join(params: &Params, names: &Names, env: &Environment) -> Result<Node, NodeError> {
+/// with the reason a restart with that value would fail, or else how to restart with it; and
+/// the context that holds its participant.
+fn join(params: &Params, names: &Names, env: &Environment) -> Result<(Context, Node), NodeError> {
     if env.range == DiscoveryRange::Off {
         warn!(
             "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: RustDDS cannot disable discovery; running on \
@@ -297,7 +303,7 @@ fn join(params: &Params, names: &Names, env: &Environment) -> Result<Node, NodeE
         .new_node(node_name, options)
         .map_err(NodeError::Node)?;
     started_up.store(true, Ordering::Relaxed);
-    Ok(node)
+    Ok((context, node))
 }
 
 /// The `imu` subscription (sensor-data QoS) and the output publishers (reliable).
@@ -368,6 +374,10 @@ fn serve(
 ) {
     let mut last_imu = Instant::now();
     let mut last_warning = Instant::now();
+    // ros2-client logs an error when asked to count the publishers of a subscription none has
+    // matched yet, so they are counted only once one has.
+    let mut matched = false;
+    let mut first_match = Box::pin(imu.wait_for_publisher(node));
     smol::block_on(async {
         let mut stream = std::pin::pin!(imu.async_stream());
         loop {
@@ -379,10 +389,19 @@ fn serve(
                         let _ = stop.recv().await;
                         Event::Stop
                     },
-                    async {
-                        smol::Timer::after(IDLE_FLUSH).await;
-                        Event::Idle
-                    },
+                    smol::future::or(
+                        async {
+                            smol::Timer::after(IDLE_FLUSH).await;
+                            Event::Idle
+                        },
+                        async {
+                            if matched {
+                                std::future::pending::<()>().await;
+                            }
+                            (&mut first_match).await;
+                            Event::Matched
+                        },
+                    ),
                 ),
             )
             .await;
@@ -392,7 +411,9 @@ fn serve(
             match event {
                 Event::Stop => break,
                 Event::Imu(Err(e)) => driver.unreadable(imu_topic, &e),
+                Event::Matched => matched = true,
                 Event::Imu(Ok((msg, _))) => {
+                    matched = true;
                     last_imu = Instant::now();
                     driver.imu(&msg, last_imu);
                 }
@@ -404,7 +425,11 @@ fn serve(
                         warn!(
                             "no IMU message on {imu_topic} for {:.0} s ({} publisher(s) matched)",
                             since.as_secs_f64(),
-                            imu.get_publisher_count(node)
+                            if matched {
+                                imu.get_publisher_count(node)
+                            } else {
+                                0
+                            }
                         );
                     }
                 }

@@ -35,11 +35,11 @@ fn start_node(domain: u32, log: &Path, args: &[&str]) -> Child {
         .expect("start the node")
 }
 
-/// SIGTERM, then the seconds until the node exited, and its exit code.
-fn terminate(mut node: Child) -> (f64, Option<i32>) {
+/// `signal` (`TERM`, `INT`), then the seconds until the node exited, and its exit code.
+fn terminate(mut node: Child, signal: &str) -> (f64, Option<i32>) {
     let t = Instant::now();
     let ok = Command::new("kill")
-        .args(["-TERM", &node.id().to_string()])
+        .args([&format!("-{signal}"), &node.id().to_string()])
         .status()
         .unwrap()
         .success();
@@ -54,6 +54,13 @@ fn terminate(mut node: Child) -> (f64, Option<i32>) {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// A node log a user reads as healthy: no panic and no `ERROR` line, stop included (RustDDS
+/// logged one for each parameter service while the node's participant went first).
+fn assert_clean(log: &str) {
+    assert!(!log.contains("panicked"), "{log}");
+    assert!(!log.contains(" ERROR "), "{log}");
 }
 
 fn python_peer(domain: u32, script: &str, args: &[&str]) -> std::process::Output {
@@ -101,7 +108,7 @@ fn exchange(
     let mut args = vec!["--out", json.to_str().unwrap()];
     args.extend_from_slice(peer_args);
     let peer = python_peer(domain, script, &args);
-    let (exit_seconds, code) = terminate(node);
+    let (exit_seconds, code) = terminate(node, "TERM");
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(
         peer.status.success(),
@@ -109,7 +116,7 @@ fn exchange(
         String::from_utf8_lossy(&peer.stderr)
     );
     assert_eq!(code, Some(0), "SIGTERM exit code; log:\n{log}");
-    assert!(!log.contains("panicked"), "{log}");
+    assert_clean(&log);
     (common::read_json(&json), log, exit_seconds)
 }
 
@@ -283,7 +290,7 @@ fn run_node_briefly(
     }
     let code = match node.try_wait().unwrap() {
         Some(status) => status.code(),
-        None => terminate(node).1,
+        None => terminate(node, "INT").1,
     };
     (code, std::fs::read_to_string(&log).unwrap())
 }
@@ -324,8 +331,10 @@ fn bad_configuration_fails_clearly_and_silence_is_reported() {
         assert!(log.contains(message), "{args:?} {env:?}: {log}");
         assert!(!log.contains("panicked"), "{log}");
     }
+    // Stopped by SIGINT.
     let (code, log) = run_node_briefly(64, &["--method", "zero"], &[], 12.0);
     assert_eq!(code, Some(0), "{log}");
+    assert_clean(&log);
     // One every 5 s once the node is up (start-up takes a fraction of a second).
     let warnings = log.matches("no IMU message on /imu/data").count();
     assert!((2..=3).contains(&warnings), "{warnings} warnings:\n{log}");
