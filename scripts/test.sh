@@ -11,4 +11,10 @@ bash scripts/setup-python.sh
 cargo test --release --locked --workspace "$@" -- --include-ignored
 # The package as colcon builds and installs it (reuses the release build above).
 bash scripts/colcon-check.sh
+# The bf16 check runs on every CPU; say how it ran here.
+if grep -qw avx512_bf16 /proc/cpuinfo 2>/dev/null; then
+  echo "bf16 check (networks::bf16_products_keep_the_shipped_networks_output): bf16 products in hardware, and the emulation checked against them"
+else
+  echo "bf16 check (networks::bf16_products_keep_the_shipped_networks_output): bf16 products emulated (this CPU has no AVX512_BF16)"
+fi
 echo "test suite took $(( $(date +%s) - start )) s"
