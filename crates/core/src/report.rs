@@ -71,6 +71,8 @@ impl Kind {
                 (short.into(), format!("{short} m"), Some(short.into())),
                 col("vel_rmse", "vel RMSE m/s", Some("vel RMSE")),
                 col("vel_rmse_window", "window vel m/s", Some("window vel")),
+                col("direction_error_deg", "direction deg", Some("direction")),
+                col("speed_ratio", "speed ratio", None),
             ],
             Kind::Waypoints => vec![
                 col("waypoint_ate", "waypoint ATE m", Some("wp ATE")),
@@ -92,7 +94,15 @@ impl Kind {
 /// A row's values in its kind's column order.
 fn metric_values(m: &Score) -> Vec<f64> {
     match m {
-        Score::Dense(m) => vec![m.ate, m.rte, m.rte_short, m.vel_rmse, m.vel_rmse_window],
+        Score::Dense(m) => vec![
+            m.ate,
+            m.rte,
+            m.rte_short,
+            m.vel_rmse,
+            m.vel_rmse_window,
+            m.direction_error,
+            m.speed_ratio,
+        ],
         Score::Waypoints(m) => vec![m.ate, m.ate_walk, m.leg_error, m.distance_ratio],
     }
 }
@@ -429,7 +439,7 @@ fn improvement(rows: &[Row], columns: &[(String, String, Option<String>)]) -> St
         for &(i, _) in &labelled {
             let base = mean(&values(rows, method, i));
             let ours = mean(&values(rows, PAPER, i));
-            out.push_str(&format!("  {:>9.1}%", (base - ours) / base * 100.0));
+            out.push_str(&format!("  {:>10}", percent((base - ours) / base)));
         }
         out.push('\n');
     }
@@ -706,6 +716,8 @@ mod tests {
                 vel_rmse_window: 0.25,
                 vel_window_x: 0.2,
                 vel_window_y: 0.15,
+                direction_error: 12.0,
+                speed_ratio: 0.9,
                 windows: 4,
                 twist_coverage: Default::default(),
                 position_coverage: Default::default(),

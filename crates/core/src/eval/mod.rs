@@ -235,6 +235,11 @@ pub struct Metrics {
     /// twist's per-axis standard deviation claims to be.
     pub vel_window_x: f64,
     pub vel_window_y: f64,
+    /// Over the walking windows, in each window's own frame ([`Walking`]): the mean absolute
+    /// angle between the estimated and the true velocity, degrees, and the distance covered
+    /// along the true direction over the true distance.
+    pub direction_error: f64,
+    pub speed_ratio: f64,
     /// Windows with ground truth at both ends (the velocity terms).
     pub windows: usize,
     /// The window velocity errors against the deviation the odometry reports for each
@@ -425,6 +430,58 @@ fn drift(a: &Frame, b: &Frame) -> Vector2<f64> {
     (b.estimate - a.estimate) - (b.truth - a.truth)
 }
 
+/// Windows slower than this have no walking direction to read speed or heading along, m/s.
+pub const WALKING: f64 = 0.2;
+
+/// How velocity estimates read the walking windows (true speed over [`WALKING`]): the distance
+/// they cover along each window's true direction, and how far from it they point. Both are free
+/// of the sway and corner-cutting a path-length ratio mixes in.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Walking {
+    along: f64,
+    speed: f64,
+    /// Absolute angles summed, rad, over the windows whose estimate moves at all.
+    angle: f64,
+    pointed: usize,
+}
+
+impl Walking {
+    /// One window's estimated and true velocity, in the same frame.
+    pub fn add(&mut self, estimate: Vector2<f64>, truth: Vector2<f64>) {
+        let speed = truth.norm();
+        if speed <= WALKING {
+            return;
+        }
+        self.along += estimate.dot(&truth) / speed;
+        self.speed += speed;
+        // Standing still points nowhere: such a window has no direction to be wrong in.
+        if estimate.norm() > 1e-9 {
+            self.angle += estimate.perp(&truth).atan2(estimate.dot(&truth)).abs();
+            self.pointed += 1;
+        }
+    }
+
+    /// Distance covered along the true directions over the true distance: below 1 the estimate
+    /// reads the walks short (`NaN` without a walking window).
+    pub fn speed_ratio(&self) -> f64 {
+        if self.speed > 0.0 {
+            self.along / self.speed
+        } else {
+            f64::NAN
+        }
+    }
+
+    /// The mean absolute angle between estimated and true velocity, degrees (`NaN` where no
+    /// estimate moved).
+    pub fn direction_error(&self) -> f64 {
+        if self.pointed > 0 {
+            (self.angle / self.pointed as f64).to_degrees()
+        } else {
+            f64::NAN
+        }
+    }
+}
+
 /// A root mean square built one term at a time.
 #[derive(Debug, Clone, Copy, Default)]
 struct MeanSquare {
@@ -470,6 +527,7 @@ pub struct Scorer {
     vel_window: MeanSquare,
     vel_window_x: MeanSquare,
     vel_window_y: MeanSquare,
+    walking: Walking,
     /// The reported error model, and the window velocity errors against its twist deviation.
     model: Option<ErrorModel>,
     twist: Coverage,
@@ -523,6 +581,7 @@ impl Scorer {
             vel_window: MeanSquare::default(),
             vel_window_x: MeanSquare::default(),
             vel_window_y: MeanSquare::default(),
+            walking: Walking::default(),
             model: None,
             twist: Coverage::default(),
             horizons: HORIZONS_S
@@ -665,7 +724,9 @@ impl Scorer {
             let dt = (e.span_last_ns - e.span_first_ns) as f64 * 1e-9;
             let velocity = (b - a) / dt;
             self.vel.add((r * e.velocity - velocity).norm_squared());
-            let error = e.velocity - to_gt.inverse() * velocity;
+            let in_window = to_gt.inverse() * velocity;
+            self.walking.add(e.velocity, in_window);
+            let error = e.velocity - in_window;
             self.vel_window.add(error.norm_squared());
             self.vel_window_x.add(error.x * error.x);
             self.vel_window_y.add(error.y * error.y);
@@ -706,6 +767,8 @@ impl Scorer {
                 vel_rmse_window: self.vel_window.root(),
                 vel_window_x: self.vel_window_x.root(),
                 vel_window_y: self.vel_window_y.root(),
+                direction_error: self.walking.direction_error(),
+                speed_ratio: self.walking.speed_ratio(),
                 windows: self.vel_window.n,
                 twist_coverage: self.twist,
                 position_coverage: std::array::from_fn(|i| {
@@ -801,6 +864,30 @@ pub fn tum(frames: &[Frame], truth: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn walking_windows_give_the_distance_covered_along_them_and_the_angle_off_them() {
+        let walk = Vector2::new(0.6, 0.8);
+        let turned = Rotation2::new(std::f64::consts::FRAC_PI_3) * walk;
+        let mut w = Walking::default();
+        assert!(w.speed_ratio().is_nan() && w.direction_error().is_nan());
+        // Half the speed on course, and the full speed 60 degrees off, each cover half the
+        // walk; the standing window is left out.
+        w.add(walk * 0.5, walk);
+        w.add(turned, walk);
+        w.add(Vector2::new(0.3, 0.0), Vector2::new(0.1, 0.0));
+        assert!((w.speed_ratio() - 0.5).abs() < 1e-12, "{}", w.speed_ratio());
+        assert!(
+            (w.direction_error() - 30.0).abs() < 1e-9,
+            "{}",
+            w.direction_error()
+        );
+        // Standing still covers nothing and points nowhere.
+        let mut still = Walking::default();
+        still.add(Vector2::zeros(), walk);
+        assert_eq!(still.speed_ratio(), 0.0);
+        assert!(still.direction_error().is_nan());
+    }
 
     /// `--ground-truth` forces a kind; `auto` goes by the spacing, asked only then.
     #[test]

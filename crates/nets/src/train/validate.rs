@@ -12,7 +12,7 @@ use crate::engine::{Act, FastNet};
 use crate::sgemm::Options;
 use crate::weights::VelocityError;
 use crate::{VelocityNet, inference_device};
-use inertial_odometry_core::eval::{EvalConfig, Metrics, score_run};
+use inertial_odometry_core::eval::{EvalConfig, Metrics, Walking, score_run};
 use inertial_odometry_core::pipeline::PipelineConfig;
 use inertial_odometry_core::report::{Row, mean_median, pooled};
 
@@ -58,7 +58,7 @@ pub(super) struct Validation {
     pub(super) ate: f64,
     pub(super) vel_rmse: f64,
     /// The dense windows' predicted speed along their true direction over their true speed,
-    /// pooled over the walking windows ([`along_track`]); `None` without one.
+    /// pooled over the walking windows ([`Walking`]); `None` without one.
     pub(super) speed_ratio: Option<f64>,
     /// Window velocity error pooled over the dense bags: the twist covariance's.
     pub(super) error: VelocityError,
@@ -86,7 +86,7 @@ pub(super) fn validate(
     let leg_predictions = predict(&net, sequences, &leg_windows, pipeline, canonical);
     let mut rows = Vec::new();
     let (mut target_sq, mut target_windows) = (0.0, 0usize);
-    let (mut along, mut speed) = (0.0, 0.0);
+    let mut walking = Walking::default();
     let (mut leg_sum, mut legs) = (0.0, 0usize);
     for (((s, starts), v), lv) in sequences
         .iter()
@@ -107,9 +107,9 @@ pub(super) fn validate(
             let (sq, n) = target_error(&pairs);
             target_sq += sq;
             target_windows += n;
-            let (a, t) = along_track(&pairs);
-            along += a;
-            speed += t;
+            for (v, t) in &pairs {
+                walking.add(*v, *t);
+            }
         } else {
             leg_sum += leg_loss_of(&leg_displacements(s, lv));
             legs += s.legs.len();
@@ -145,7 +145,7 @@ pub(super) fn validate(
             + waypoints.map_or(0.0, |w| leg_weight * w.leg_loss),
         ate: dense_mean(|m| m.ate),
         vel_rmse: dense_mean(|m| m.vel_rmse),
-        speed_ratio: (speed > 0.0).then(|| along / speed),
+        speed_ratio: Some(walking.speed_ratio()).filter(|r| !r.is_nan()),
         error,
         waypoints,
     }
@@ -172,23 +172,6 @@ fn target_error(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> (f64, usize) {
     (sq, pairs.len())
 }
 
-/// Windows slower than this have no walking direction to read speed along, m/s.
-const WALKING: f64 = 0.2;
-
-/// The predicted speed along each walking window's true direction, summed, and the true speed,
-/// summed. Their ratio is how much of the distance a walk integrated from the windows covers,
-/// free of the sway and corner-cutting that a path-length ratio mixes in: below 1 the network
-/// reads the walks short.
-fn along_track(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> (f64, f64) {
-    pairs
-        .iter()
-        .map(|(v, t)| (v, t, t.norm()))
-        .filter(|&(_, _, speed)| speed > WALKING)
-        .fold((0.0, 0.0), |(along, total), (v, t, speed)| {
-            (along + v.dot(t) / speed, total + speed)
-        })
-}
-
 /// Each leg's predicted displacement beside its true one and its duration, from the velocities
 /// of its windows (in leg order).
 fn leg_displacements(
@@ -203,26 +186,4 @@ fn leg_displacements(
             (d * leg.dt(), leg.displacement, leg.duration)
         })
         .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_along_track_speed_counts_what_a_prediction_covers_of_a_walk() {
-        let walk = Vector2::new(0.6, 0.8);
-        let turned = nalgebra::Rotation2::new(std::f64::consts::FRAC_PI_3) * walk;
-        let pairs = [
-            (walk * 0.5, walk),
-            (turned, walk),
-            (Vector2::new(0.3, 0.0), Vector2::new(0.1, 0.0)),
-        ];
-        let (along, speed) = along_track(&pairs);
-        // Half the speed, and the full speed turned by 60 degrees, each cover half the walk;
-        // the standing window is left out.
-        assert!((along / speed - 0.5).abs() < 1e-12, "{}", along / speed);
-        assert!((speed - 2.0).abs() < 1e-12);
-        assert_eq!(target_error(&pairs).1, 3);
-    }
 }
