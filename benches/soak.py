@@ -11,7 +11,9 @@ and reads its shutdown totals (every message, latency over the whole run).
   .venv/bin/python benches/soak.py --rate 200 --seconds 20 --busy 1 --period 20
 
 --busy N starts N processes that spin (a core each) for the whole run: the node's latency with
-cores taken. Rates above the bag's repeat each sample (sample and hold) with stamps 1/RATE
+cores taken. Each report also carries what else took the CPU over its period: the hypervisor's
+steal and the node's own CPU (/proc), and how late the player ran; `--period 1` resolves a stall
+to the second, and the summary lists the periods that lost messages beside those figures. Rates above the bag's repeat each sample (sample and hold) with stamps 1/RATE
 apart, so the walk keeps its speed. Loopback only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
 Prints a JSON line per period and writes them all to --out; `benches/soak_plot.py` plots them.
 """
@@ -38,6 +40,16 @@ def rss_kb(pid):
             if line.startswith("VmRSS:"):
                 return int(line.split()[1])
     raise RuntimeError("no VmRSS")
+
+
+def cpu_ticks(pid):
+    """(steal, all) jiffies of the machine, and the node's user + system jiffies."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    with open(f"/proc/{pid}/stat") as f:
+        # Fields after the command name (which may hold spaces): utime and stime are 14 and 15.
+        fields = f.read().rsplit(")", 1)[1].split()
+    return v[7], sum(v[:8]), int(fields[11]) + int(fields[12])
 
 
 def bag_imu(bag):
@@ -80,6 +92,19 @@ def shutdown_totals(log):
         "p50_ms": num(r"p50 ([\d.]+) ms"),
         "p99_ms": num(r"p99 ([\d.]+) ms"),
     }
+
+
+def lossy(reports, rate):
+    """The reports over whose period messages were lost, with what else went on then. A report
+    reads the player's count as it arrives, so up to 50 ms of messages are still in flight."""
+    out, behind = [], 0
+    for r in reports:
+        now = r["published"] - r["received"]
+        if now - behind > max(10, 0.05 * rate):
+            keys = ["t_s", "p99_ms", "steal_pct", "node_cpu_pct", "player_late_max_ms"]
+            out.append({"lost": now - behind, **{k: r[k] for k in keys}})
+        behind = now
+    return out
 
 
 def main():
@@ -134,6 +159,10 @@ def main():
     published = [0]
     started = [None]
     reports = []
+    # Ticks at the last report, and the player's worst lateness since (seconds).
+    last_ticks = [None]
+    late_since = [0.0]
+    hz = os.sysconf("SC_CLK_TCK")
 
     def on_diagnostics(m):
         for s in m.status:
@@ -141,6 +170,10 @@ def main():
                 continue
             v = {kv.key: kv.value for kv in s.values}
             lat = lambda k: None if v[k] == "none" else float(v[k])
+            ticks = cpu_ticks(node_proc.pid)
+            was = last_ticks[0] or ticks
+            last_ticks[0] = ticks
+            d_all = max(ticks[1] - was[1], 1)
             r = {
                 "t_s": round(time.monotonic() - started[0], 1),
                 "published": published[0],
@@ -152,7 +185,12 @@ def main():
                 "rss_kb": rss_kb(node_proc.pid),
                 "level": s.level if isinstance(s.level, int) else int.from_bytes(s.level, "little"),
                 "message": s.message,
+                "steal_pct": round(100 * (ticks[0] - was[0]) / d_all, 1),
+                # Of one core, over the period (the machine's ticks count every core).
+                "node_cpu_pct": round(100 * (ticks[2] - was[2]) * os.cpu_count() / d_all, 1),
+                "player_late_max_ms": round(late_since[0] * 1e3, 1),
             }
+            late_since[0] = 0.0
             reports.append(r)
             print(json.dumps(r), flush=True)
 
@@ -182,7 +220,9 @@ def main():
             now = time.perf_counter()
             if target > now:
                 time.sleep(target - now)
-            late = max(late, time.perf_counter() - target)
+            behind = time.perf_counter() - target
+            late = max(late, behind)
+            late_since[0] = max(late_since[0], behind)
             pub.publish(stamped(loop[k % len(loop)], wall0 + int(k * 1e9 / args.rate)))
             published[0] += 1
         time.sleep(2.0)
@@ -210,6 +250,7 @@ def main():
         "player_late_max_ms": round(late * 1e3, 2),
         "node": totals,
         "lost": None if totals is None else published[0] - int(totals["received"]),
+        "lossy_reports": lossy(reports, args.rate),
         "reports": reports,
     }
     args.out.write_text(json.dumps(result, indent=1))
