@@ -132,3 +132,14 @@ pub fn keep_estimates() -> inertial_odometry::replay::Scoring {
         ..Default::default()
     }
 }
+
+/// A run's scores against dense ground truth (the run must have been scored against some).
+pub fn dense(run: &inertial_odometry::replay::Run) -> inertial_odometry::eval::Metrics {
+    run.evaluation
+        .clone()
+        .expect("the bag has ground truth")
+        .expect("scored")
+        .score
+        .dense()
+        .expect("dense ground truth")
+}

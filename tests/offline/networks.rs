@@ -275,11 +275,8 @@ fn bf16_products_keep_the_shipped_networks_output() {
     let Runner::Engine(kernel) = default else {
         panic!("the default runner is the engine")
     };
-    let how = if Precision::Bf16.emulates_bf16(kernel) {
-        "emulated"
-    } else {
-        "in hardware"
-    };
+    let hardware = !Precision::Bf16.emulates_bf16(kernel);
+    let how = if hardware { "in hardware" } else { "emulated" };
     let differences = |a: &Run, f: &Run| -> Vec<f64> {
         assert_eq!(a.estimates.len(), f.estimates.len());
         a.estimates
@@ -306,16 +303,7 @@ fn bf16_products_keep_the_shipped_networks_output() {
         );
         for (n, (a, f)) in bf16.iter().zip(&exact).enumerate() {
             let d = differences(a, f);
-            let metrics = |r: &Run| {
-                r.evaluation
-                    .clone()
-                    .unwrap()
-                    .unwrap()
-                    .score
-                    .dense()
-                    .unwrap()
-            };
-            let (ma, mf) = (metrics(a), metrics(f));
+            let (ma, mf) = (common::dense(a), common::dense(f));
             eprintln!(
                 "{:<40} {:<13} window max {:.4} rms {:.4} m/s, ATE {:.3} / {:.3}, RTE {:.3} / {:.3} m (bf16 / f32)",
                 path.file_name().unwrap().to_string_lossy(),
@@ -332,7 +320,7 @@ fn bf16_products_keep_the_shipped_networks_output() {
         }
         // Where the hardware runs, the emulation (the same products on the AVX2 kernel) stands
         // in for it on the first bag.
-        if i == 0 && how == "in hardware" && Kernel::Avx2.available() {
+        if i == 0 && hardware && Kernel::Avx2.available() {
             let emulated = run(&bag, Precision::Bf16, Runner::Engine(Kernel::Avx2));
             for ((h, e), f) in bf16.iter().zip(&emulated).zip(&exact) {
                 let (off, effect) = (rms(&differences(h, e)), rms(&differences(h, f)));

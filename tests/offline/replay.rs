@@ -280,14 +280,7 @@ fn ground_truth_may_be_odometry() {
             &mut |_| ControlFlow::Continue(()),
         )
         .unwrap();
-        r.runs[0]
-            .evaluation
-            .clone()
-            .unwrap()
-            .unwrap()
-            .score
-            .dense()
-            .unwrap()
+        common::dense(&r.runs[0])
     };
     let odom_topics = Topics {
         imu: "/imu".into(),

@@ -588,9 +588,10 @@ fn figure(v: f64, decimals: usize) -> String {
 
 /// A share as a percentage, `-` where nothing was scored.
 fn percent(share: f64) -> String {
-    match figure(share * 100.0, 1).as_str() {
-        "-" => "-".into(),
-        p => format!("{p}%"),
+    if share.is_nan() {
+        "-".into()
+    } else {
+        format!("{:.1}%", share * 100.0)
     }
 }
 

@@ -220,7 +220,7 @@ impl Packed {
         let rounded: Vec<f32>;
         let a = if rounds_right {
             // f16 panels hold these exactly where f16 held the weights (every weights file's).
-            rounded = a.iter().map(|&v| bf16(v).to_f32()).collect();
+            rounded = rounded_to_bf16(a);
             &rounded
         } else {
             a
@@ -300,6 +300,11 @@ fn bf16(v: f32) -> half::bf16 {
     half::bf16::from_f32(v)
 }
 
+/// Every value rounded to bf16 and back, as emulated bf16 multiplies it.
+fn rounded_to_bf16(x: &[f32]) -> Vec<f32> {
+    x.iter().map(|&v| bf16(v).to_f32()).collect()
+}
+
 /// Two values as the kernel's bf16 pair.
 fn bf16_pair(low: f32, high: f32) -> u32 {
     let b = |v: f32| u32::from(bf16(v).to_bits());
@@ -330,34 +335,15 @@ pub fn matmul_acc(
 ) {
     assert!(dst.len() == m * n && b.len() == k * n);
     assert!(kernel.available(), "kernel {kernel} on a CPU without it");
-    match a {
-        Left::Packed(p) if p.rounds_right => ROUNDED.with_borrow_mut(|rounded| {
-            rounded.clear();
-            rounded.extend(b.iter().map(|&v| bf16(v).to_f32()));
-            product(dst, a, rounded, m, k, n, kernel, threads);
-        }),
-        _ => product(dst, a, b, m, k, n, kernel, threads),
-    }
-}
-
-thread_local! {
-    /// The activations rounded to bf16 for an emulated product, kept between products as the
-    /// packing buffers are.
-    static ROUNDED: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
-}
-
-/// [`matmul_acc`] with the operands as the kernel takes them.
-#[allow(clippy::too_many_arguments)]
-fn product(
-    dst: &mut [f32],
-    a: Left<'_>,
-    b: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
-    kernel: Kernel,
-    threads: bool,
-) {
+    // Emulated bf16 rounds the activations per product (a copy: this path checks, it is not fast).
+    let rounded: Vec<f32>;
+    let b = match a {
+        Left::Packed(p) if p.rounds_right => {
+            rounded = rounded_to_bf16(b);
+            &rounded
+        }
+        _ => b,
+    };
     let (plain, weights) = match a {
         Left::Plain(a) => (Some(a), Weights::Given),
         Left::Packed(p) => {
@@ -1263,8 +1249,7 @@ mod tests {
                 .collect()
         };
         let (a, b) = (v(m * k, 1), v(k * n, 2));
-        let round = |x: &[f32]| -> Vec<f32> { x.iter().map(|&v| bf16(v).to_f32()).collect() };
-        let want = naive(&round(&a), &round(&b), m, k, n);
+        let want = naive(&rounded_to_bf16(&a), &rounded_to_bf16(&b), m, k, n);
         let unrounded = naive(&a, &b, m, k, n);
         let bound: Vec<f64> = (0..m * n)
             .map(|e| {
