@@ -54,6 +54,14 @@ pub struct NodeConfig {
     /// products are shared); 0: one per core. One keeps a window from waiting on a thread that
     /// another process has taken the core of (docs/node.md, Latency).
     pub threads: usize,
+    /// The input streams, one per phone, each a namespace of its own: `alice` reads
+    /// `alice/imu/data` and publishes `alice/odom`, `alice/velocity`, `alice/path` and the
+    /// frames `alice/odom` -> `alice/base_link`. Empty: one stream, today's names.
+    pub inputs: Vec<String>,
+    /// Seconds a stream's due window may wait for other streams' to run in the same batch
+    /// (docs/node.md, Crowds); a batch runs sooner once every live stream has one waiting, so
+    /// a single stream never waits.
+    pub gather_time: f64,
 }
 
 impl Default for NodeConfig {
@@ -65,6 +73,8 @@ impl Default for NodeConfig {
             diagnostics_period: 1.0,
             min_input_rate: 45.0,
             threads: 1,
+            inputs: Vec::new(),
+            gather_time: 0.02,
         }
     }
 }
@@ -252,6 +262,30 @@ impl Params {
                  node.min_input_rate >= 0"
                     .into(),
             );
+        }
+        if !(n.gather_time.is_finite() && n.gather_time >= 0.0) {
+            return Err(format!(
+                "node.gather_time must be >= 0 s, got {}",
+                n.gather_time
+            ));
+        }
+        for (i, input) in n.inputs.iter().enumerate() {
+            if n.inputs[..i].contains(input) {
+                return Err(format!("node.inputs lists {input:?} twice"));
+            }
+            let segment = |c: char| c.is_ascii_alphanumeric() || c == '_';
+            let valid = input.split('/').all(|part| {
+                part.chars()
+                    .next()
+                    .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+                    && part.chars().all(segment)
+            });
+            if !valid {
+                return Err(format!(
+                    "node.inputs: {input:?} is not a relative ROS namespace (letters, digits \
+                     and _, not starting with a digit, parts joined by /)"
+                ));
+            }
         }
         let a = &p.ahrs;
         if ![a.gain, a.settle_gain, a.settle_time, a.rejection_deg]

@@ -34,6 +34,14 @@ impl Latency {
         self.total += 1;
     }
 
+    /// Adds `other`'s outputs (the streams of one node, for its shutdown line).
+    pub fn merge(&mut self, other: &Latency) {
+        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+            *a += b;
+        }
+        self.total += other.total;
+    }
+
     pub fn count(&self) -> u64 {
         self.total
     }

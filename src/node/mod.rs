@@ -11,6 +11,7 @@ pub mod environment;
 pub mod latency;
 pub mod parameters;
 pub mod security;
+mod stream;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,17 +25,18 @@ use ros2_client::{
 use smol::channel::Receiver;
 use smol::stream::StreamExt;
 
-use crate::imu::ImuSample;
 use crate::msgs::{self, RosMessage};
 use crate::nets::weights::WeightsError;
 use crate::output::{Outputs, error_model};
 use crate::params::{DEFAULT_NODE_NAME, Params};
-use crate::pipeline::{Counters, Estimate, Outcome, Pipeline};
+use crate::pipeline::{Counters, Estimate, Pipeline};
 use crate::ros_args::RosArgs;
 use crate::uncertainty::NoMeasuredError;
-use diagnostics::{Diagnostics, Thresholds, Totals};
+use crate::velocity::VelocitySource;
+use diagnostics::{Diagnostics, Thresholds};
 use environment::{DiscoveryRange, Environment, EnvironmentError};
 use latency::Latency;
+use stream::{Publishers, Shared, Stream};
 
 /// The type as DDS names it (`sensor_msgs::msg::dds_::Imu_`): the same structs travel over DDS,
 /// which ros2-client serialises with cdr-encoding too.
@@ -93,10 +95,20 @@ impl Names {
     /// moves them; `-r imu/data:=/phone/imu` remaps. All come out absolute (ros2-client would
     /// turn a relative name in `/` into `//odom`).
     pub fn new(ros: &RosArgs) -> Self {
+        Self::of_stream(ros, None)
+    }
+
+    /// The names of one stream of `node.inputs`: its topics under `stream/`, remapped by those
+    /// names (`-r alice/imu/data:=/phones/a`).
+    pub fn of_stream(ros: &RosArgs, stream: Option<&str>) -> Self {
         let node = ros.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME);
         let namespace = ros.namespace.clone().unwrap_or_else(|| "/".into());
         let topic = |name: &str| {
-            let remapped = ros.remap(node, name);
+            let name = match stream {
+                Some(stream) if !name.starts_with('/') => format!("{stream}/{name}"),
+                _ => name.to_string(),
+            };
+            let remapped = ros.remap(node, &name);
             if remapped.starts_with('/') {
                 remapped.to_string()
             } else {
@@ -123,66 +135,27 @@ fn ros_name(name: &str) -> Result<Name, NodeError> {
     })
 }
 
-/// Publishers of the node's outputs; a failed write is logged and counted, never fatal.
-struct Publishers {
-    odom: Publisher<msgs::Odometry>,
-    velocity: Publisher<msgs::TwistWithCovarianceStamped>,
-    path: Publisher<msgs::Path>,
-    tf: Option<Publisher<msgs::TfMessage>>,
-    diagnostics: Publisher<msgs::DiagnosticArray>,
-}
-
-impl Publishers {
-    fn publish(&self, outputs: &mut Outputs, e: &Estimate, stats: &mut NodeStats) {
-        let p = outputs.push(e);
-        match self.odom.publish(p.odometry) {
-            Ok(()) => stats.odometry_published += 1,
-            Err(err) => {
-                stats.publish_errors += 1;
-                warn!("odom not published: {err:?}");
-            }
-        }
-        if let Err(err) = self.velocity.publish(p.velocity) {
-            stats.publish_errors += 1;
-            warn!("velocity not published: {err:?}");
-        }
-        if let Some(path) = p.path {
-            self.publish_path(path, stats);
-        }
-        if let (Some(publisher), Some(tf)) = (&self.tf, p.tf)
-            && let Err(err) = publisher.publish(tf)
-        {
-            stats.publish_errors += 1;
-            warn!("tf not published: {err:?}");
-        }
-    }
-
-    fn publish_path(&self, path: msgs::Path, stats: &mut NodeStats) {
-        match self.path.publish(path) {
-            Ok(()) => stats.paths_published += 1,
-            Err(err) => {
-                stats.publish_errors += 1;
-                warn!("path not published: {err:?}");
-            }
-        }
-    }
-}
-
+/// What the event loop waits for.
 #[allow(clippy::large_enum_variant)] // one lives at a time, on the stack
 enum Event {
-    Imu(ros2_client::ReadResult<(msgs::Imu, ros2_client::MessageInfo)>),
-    /// A publisher matched the IMU subscription, the first time.
-    Matched,
-    Idle,
+    /// A message of stream `.0`.
+    Imu(
+        usize,
+        ros2_client::ReadResult<(msgs::Imu, ros2_client::MessageInfo)>,
+    ),
+    /// A publisher matched stream `.0`'s subscription, the first time.
+    Matched(usize),
+    /// A deadline: a batch's gather time, or the next look at silent streams.
+    Tick,
     Stop,
 }
 
-/// Drops are logged at most this often, as one line with counts (a NaN storm at 200 Hz must
-/// not flood the log).
-const DROP_LOG_PERIOD: Duration = Duration::from_secs(1);
-
-/// Without IMU for this long, the path is flushed so subscribers see the trajectory's end.
+/// Without IMU for this long, a stream's path is flushed so subscribers see the trajectory's
+/// end; it no longer holds a batch back for its windows either.
 const IDLE_FLUSH: Duration = Duration::from_secs(1);
+
+/// How often silent streams, warnings and `/diagnostics` are looked at.
+const HOUSEKEEPING: Duration = Duration::from_millis(100);
 
 /// Runs the node in `env` (usually [`Environment::from_env`]) until `stop` receives (or
 /// closes). The velocity source is built first, so a missing weights file fails before anything
@@ -195,24 +168,80 @@ pub fn run(
 ) -> Result<NodeStats, NodeError> {
     // Before the weights load: compiling them uses the pool too, and fixes its size.
     size_threads(params.node.threads);
-    let source = params.source(&params.method.into())?;
-    let model = error_model(
-        source.as_ref(),
-        &params.output,
-        params.pipeline.interval_s(),
-    )?;
-    let outputs = Outputs::new(&params.output, model);
-    let pipeline = Pipeline::new(&params.pipeline, source);
-    let names = Names::new(ros);
-    let (context, mut node) = join(params, &names, &env)?;
-    let (imu, publishers) = endpoints(&mut node, params, &names)?;
+    let first = params.source(&params.method.into())?;
+    let model = error_model(first.as_ref(), &params.output, params.pipeline.interval_s())?;
+    // One copy of a network serves every stream (and their pooled batches); a source with
+    // state of its own (PDR) is built per stream.
+    let shared_source = first.share();
+    let inputs: Vec<Option<&str>> = if params.node.inputs.is_empty() {
+        vec![None]
+    } else {
+        params
+            .node
+            .inputs
+            .iter()
+            .map(|s| Some(s.as_str()))
+            .collect()
+    };
+    let (context, mut node) = join(params, &Names::new(ros), &env)?;
+    let shared = shared_endpoints(&mut node, params, &Names::new(ros))?;
+    let mut first = Some(first);
+    let mut subscriptions = Vec::new();
+    let mut streams = Vec::new();
+    for input in &inputs {
+        let names = Names::of_stream(ros, *input);
+        let source = match (first.take(), &shared_source) {
+            (Some(source), _) => source,
+            (None, Some(shared)) => shared.share().expect("a shared source shares again"),
+            (None, None) => params.source(&params.method.into())?,
+        };
+        let mut output = params.output.clone();
+        if let Some(stream) = input {
+            output.odom_frame = format!("{stream}/{}", output.odom_frame);
+            output.base_frame = format!("{stream}/{}", output.base_frame);
+        }
+        let (imu, publishers) = endpoints(&mut node, params, &names)?;
+        let diagnostics = Diagnostics::new(
+            &match input {
+                Some(stream) => format!("{}/{stream}", node.fully_qualified_name()),
+                None => node.fully_qualified_name(),
+            },
+            params.method.name(),
+            Thresholds {
+                min_rate_hz: params.node.min_input_rate,
+                // One output period: a node slower than that falls behind its input.
+                max_latency: Duration::from_secs_f64(params.pipeline.interval_s()),
+                silence: Duration::from_secs_f64(params.node.no_imu_warning_period),
+            },
+            Duration::from_secs_f64(params.node.diagnostics_period),
+        );
+        info!(
+            "{} ({}) -> {}, {}, {}; frames {} -> {}",
+            names.imu,
+            msgs::Imu::TYPE_NAME,
+            names.odom,
+            names.velocity,
+            names.path,
+            output.odom_frame,
+            output.base_frame
+        );
+        streams.push(Stream::new(
+            Pipeline::new(&params.pipeline, source),
+            Outputs::new(&output, model),
+            publishers,
+            diagnostics,
+            names.imu.clone(),
+            output.base_frame.clone(),
+        ));
+        subscriptions.push(imu);
+    }
     // The spinner serves discovery and the parameter services on its own thread, so they
     // answer while the network runs.
     let spinner = node.spinner()?;
     let spin_thread = std::thread::spawn(move || smol::block_on(spinner.spin()));
     info!(
-        "{} on domain {} ({:?}, {}): {} ({}) -> {}, {}, {}; method {}{}, window error {}, \
-         position drift {:.4} m^2/s + {:.4} s * speed^2",
+        "{} on domain {} ({:?}, {}): {} stream(s), gather time {} s; method {}{}, window error \
+         {}, position drift {:.4} m^2/s + {:.4} s * speed^2",
         node.fully_qualified_name(),
         env.domain_id,
         env.range,
@@ -222,47 +251,38 @@ pub fn run(
                 "SROS2 enclave {}",
                 f.display()
             )),
-        names.imu,
-        msgs::Imu::TYPE_NAME,
-        names.odom,
-        names.velocity,
-        names.path,
+        streams.len(),
+        params.node.gather_time,
         params.method,
         params
             .weights
             .of(&params.method.into())
             .map_or(String::new(), |w| format!(" ({})", w.display())),
-        outputs.model().window.map_or_else(
-            || format!("{:.3} m/s", outputs.model().twist_std),
+        model.window.map_or_else(
+            || format!("{:.3} m/s", model.twist_std),
             |w| format!(
                 "sqrt({:.3}^2 + ({:.3} v)^2 + ({:.2} spread)^2) m/s",
                 w.floor, w.speed, w.spread
             )
         ),
-        outputs.model().drift.rate,
-        outputs.model().drift.speed,
+        model.drift.rate,
+        model.drift.speed,
     );
-    let warning_period = Duration::from_secs_f64(params.node.no_imu_warning_period);
-    let diagnostics = Diagnostics::new(
-        &node.fully_qualified_name(),
-        params.method.name(),
-        Thresholds {
-            min_rate_hz: params.node.min_input_rate,
-            // One output period: a node slower than that falls behind its input.
-            max_latency: Duration::from_secs_f64(params.pipeline.interval_s()),
-            silence: warning_period,
-        },
-        Duration::from_secs_f64(params.node.diagnostics_period),
-    );
-    let base_frame = params.output.base_frame.clone();
-    let mut driver = Driver::new(pipeline, outputs, publishers, diagnostics, base_frame);
-    serve(&mut driver, &imu, &node, &names.imu, warning_period, stop);
-    let stats = driver.finish();
+    let mut crowd = Crowd {
+        streams,
+        source: shared_source,
+        shared,
+        gather: Duration::from_secs_f64(params.node.gather_time),
+        warning_period: Duration::from_secs_f64(params.node.no_imu_warning_period),
+        started: Instant::now(),
+    };
+    serve(&mut crowd, &subscriptions, &node, stop);
+    let stats = crowd.finish();
     info!("stopping: {}", stats.summary());
     // Dropping the node stops its spinner. The participant goes last: the spinner's parameter
     // services unregister from it as they drop, and a participant already gone logged one
     // `Cannot remove Reader/Writer` error for each of them.
-    drop(imu);
+    drop(subscriptions);
     drop(node);
     let _ = spin_thread.join();
     drop(context);
@@ -306,7 +326,24 @@ fn join(params: &Params, names: &Names, env: &Environment) -> Result<(Context, N
     Ok((context, node))
 }
 
-/// The `imu` subscription (sensor-data QoS) and the output publishers (reliable).
+fn reliable(depth: usize) -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::DEFAULT)
+        .history(History::KeepLast {
+            depth: depth.max(1),
+        })
+}
+
+fn publisher<M: RosMessage + serde::Serialize>(
+    node: &mut Node,
+    name: &str,
+    qos: QosProfile,
+) -> Result<Publisher<M>, NodeError> {
+    let topic = node.create_topic(&ros_name(name)?, dds_type::<M>(), &qos)?;
+    Ok(node.create_publisher(&topic, Some(qos))?)
+}
+
+/// A stream's `imu` subscription (sensor-data QoS) and output publishers (reliable).
 fn endpoints(
     node: &mut Node,
     params: &Params,
@@ -316,129 +353,230 @@ fn endpoints(
     let sensor_qos = QosProfile::subscription_default().history(History::KeepLast {
         depth: node_config.imu_queue_depth.max(1),
     });
-    let reliable = |depth: usize| {
-        QosProfile::publisher_default()
-            .reliability_reliable(WhenFull::DEFAULT)
-            .history(History::KeepLast {
-                depth: depth.max(1),
-            })
-    };
     let imu_topic =
         node.create_topic(&ros_name(&names.imu)?, dds_type::<msgs::Imu>(), &sensor_qos)?;
     let imu = node.create_subscription::<msgs::Imu>(&imu_topic, Some(sensor_qos))?;
-    let publisher = |name: &str, qos: QosProfile, type_name| -> Result<_, NodeError> {
-        let topic = node.create_topic(&ros_name(name)?, type_name, &qos)?;
-        Ok((topic, qos))
-    };
-    let (odom_topic, odom_qos) = publisher(
-        &names.odom,
-        reliable(node_config.odom_queue_depth),
-        dds_type::<msgs::Odometry>(),
-    )?;
-    let (velocity_topic, velocity_qos) = publisher(
-        &names.velocity,
-        reliable(node_config.odom_queue_depth),
-        dds_type::<msgs::TwistWithCovarianceStamped>(),
-    )?;
-    let (path_topic, path_qos) = publisher(&names.path, reliable(2), dds_type::<msgs::Path>())?;
-    let (diagnostics_topic, diagnostics_qos) = publisher(
-        &names.diagnostics,
-        reliable(10),
-        dds_type::<msgs::DiagnosticArray>(),
-    )?;
-    let tf = if params.output.publish_tf {
-        let (topic, qos) = publisher(&names.tf, reliable(100), dds_type::<msgs::TfMessage>())?;
-        Some(node.create_publisher(&topic, Some(qos))?)
-    } else {
-        None
-    };
     let publishers = Publishers {
-        odom: node.create_publisher(&odom_topic, Some(odom_qos))?,
-        velocity: node.create_publisher(&velocity_topic, Some(velocity_qos))?,
-        path: node.create_publisher(&path_topic, Some(path_qos))?,
-        tf,
-        diagnostics: node.create_publisher(&diagnostics_topic, Some(diagnostics_qos))?,
+        odom: publisher(node, &names.odom, reliable(node_config.odom_queue_depth))?,
+        velocity: publisher(
+            node,
+            &names.velocity,
+            reliable(node_config.odom_queue_depth),
+        )?,
+        path: publisher(node, &names.path, reliable(2))?,
     };
     Ok((imu, publishers))
 }
 
-/// The event loop: each IMU message through `driver`, the path flushed and a missing stream
-/// warned about while idle, until `stop`.
-fn serve(
-    driver: &mut Driver,
-    imu: &Subscription<msgs::Imu>,
-    node: &Node,
-    imu_topic: &str,
+/// The publishers the streams share: `/diagnostics`, and `/tf` when on.
+fn shared_endpoints(node: &mut Node, params: &Params, names: &Names) -> Result<Shared, NodeError> {
+    Ok(Shared {
+        tf: if params.output.publish_tf {
+            Some(publisher(node, &names.tf, reliable(100))?)
+        } else {
+            None
+        },
+        diagnostics: publisher(node, &names.diagnostics, reliable(10))?,
+    })
+}
+
+/// The streams of one node and what they share: the network their windows run through, in
+/// batches gathered over `gather`, and the `/tf` and `/diagnostics` publishers.
+struct Crowd {
+    streams: Vec<Stream>,
+    /// The source every stream's windows run through together; `None` for one with state of
+    /// its own per stream (PDR), which each stream runs alone.
+    source: Option<Box<dyn VelocitySource>>,
+    shared: Shared,
+    gather: Duration,
     warning_period: Duration,
+    started: Instant,
+}
+
+impl Crowd {
+    /// When the waiting windows run: at once when every live stream has one waiting (a single
+    /// stream never waits) or the gather time is 0, else `gather` after the oldest came due.
+    fn batch_due(&self, now: Instant) -> Option<Instant> {
+        let oldest = self
+            .streams
+            .iter()
+            .filter_map(Stream::waiting_since)
+            .min()?;
+        let live = |s: &Stream| {
+            s.last_imu
+                .is_some_and(|t| now.duration_since(t) < IDLE_FLUSH)
+        };
+        let everyone = self
+            .streams
+            .iter()
+            .filter(|s| live(s))
+            .all(|s| s.pipeline.waiting() > 0);
+        Some(if everyone { now } else { oldest + self.gather })
+    }
+
+    /// Runs every waiting window, pooled through the shared source, and publishes them.
+    fn run_waiting(&mut self) {
+        match &mut self.source {
+            Some(source) => {
+                let mut waiting: Vec<(&mut Pipeline, &mut Vec<Estimate>)> = self
+                    .streams
+                    .iter_mut()
+                    .filter(|s| s.pipeline.waiting() > 0)
+                    .map(|s| (&mut s.pipeline, &mut s.estimates))
+                    .collect();
+                Pipeline::finish_pooled(source.as_mut(), &mut waiting);
+            }
+            None => {
+                for s in &mut self.streams {
+                    s.pipeline.finish(&mut s.estimates);
+                }
+            }
+        }
+        for s in &mut self.streams {
+            if !s.estimates.is_empty() {
+                s.publish(&self.shared);
+            }
+        }
+    }
+
+    /// Reports, flushes the paths of streams gone quiet and warns about silent ones.
+    fn housekeeping(
+        &mut self,
+        now: Instant,
+        subscriptions: &[Subscription<msgs::Imu>],
+        node: &Node,
+    ) {
+        for (s, imu) in self.streams.iter_mut().zip(subscriptions) {
+            if s.diagnostics.due(now) {
+                s.report_diagnostics(&self.shared);
+            }
+            let since = now.duration_since(s.last_imu.unwrap_or(self.started));
+            if since >= IDLE_FLUSH {
+                s.flush_path();
+            }
+            if since >= self.warning_period
+                && now.duration_since(s.last_warning) >= self.warning_period
+            {
+                s.last_warning = now;
+                // ros2-client logs an error when asked to count the publishers of a
+                // subscription none has matched yet, so they are counted only once one has.
+                warn!(
+                    "no IMU message on {} for {:.0} s ({} publisher(s) matched)",
+                    s.topic,
+                    since.as_secs_f64(),
+                    if s.matched {
+                        imu.get_publisher_count(node)
+                    } else {
+                        0
+                    }
+                );
+            }
+        }
+    }
+
+    /// Every stream's last windows run and published; the node's totals.
+    fn finish(self) -> NodeStats {
+        let shared = &self.shared;
+        let mut all = NodeStats::default();
+        let several = self.streams.len() > 1;
+        for s in self.streams {
+            let topic = s.topic.clone();
+            let stats = s.finish(shared);
+            if several {
+                info!("{topic}: {}", stats.summary());
+            }
+            all.add(&stats);
+        }
+        all
+    }
+}
+
+/// The event loop: each stream's messages through its pipeline, batches run when due, quiet
+/// streams' paths flushed and silent ones warned about, until `stop`. One task a subscription
+/// forwards its messages to the loop, which tells the streams apart by index.
+fn serve(
+    crowd: &mut Crowd,
+    subscriptions: &[Subscription<msgs::Imu>],
+    node: &Node,
     stop: Receiver<()>,
 ) {
-    let mut last_imu = Instant::now();
-    let mut last_warning = Instant::now();
-    // ros2-client logs an error when asked to count the publishers of a subscription none has
-    // matched yet, so they are counted only once one has.
-    let mut matched = false;
-    let mut first_match = Box::pin(imu.wait_for_publisher(node));
-    smol::block_on(async {
-        let mut stream = std::pin::pin!(imu.async_stream());
+    let tasks = smol::LocalExecutor::new();
+    let depth: usize = subscriptions.len() * 64;
+    let (events, received) = smol::channel::bounded(depth);
+    for (i, imu) in subscriptions.iter().enumerate() {
+        let to_loop = events.clone();
+        tasks
+            .spawn(async move {
+                let mut stream = std::pin::pin!(imu.async_stream());
+                while let Some(m) = stream.next().await {
+                    if to_loop.send(Event::Imu(i, m)).await.is_err() {
+                        break;
+                    }
+                }
+            })
+            .detach();
+        let to_loop = events.clone();
+        tasks
+            .spawn(async move {
+                imu.wait_for_publisher(node).await;
+                let _ = to_loop.send(Event::Matched(i)).await;
+            })
+            .detach();
+    }
+    drop(events);
+    let mut next_housekeeping = Instant::now();
+    smol::block_on(tasks.run(async {
         loop {
+            let now = Instant::now();
+            let deadline = crowd
+                .batch_due(now)
+                .map_or(next_housekeeping, |due| due.min(next_housekeeping));
             let event = smol::future::or(
-                async { stream.next().await.map_or(Event::Stop, Event::Imu) },
+                async { received.recv().await.unwrap_or(Event::Stop) },
                 smol::future::or(
                     async {
                         // A closed channel stops too: whoever held the sender is gone.
                         let _ = stop.recv().await;
                         Event::Stop
                     },
-                    smol::future::or(
-                        async {
-                            smol::Timer::after(IDLE_FLUSH).await;
-                            Event::Idle
-                        },
-                        async {
-                            if matched {
-                                std::future::pending::<()>().await;
-                            }
-                            (&mut first_match).await;
-                            Event::Matched
-                        },
-                    ),
+                    async {
+                        smol::Timer::at(deadline).await;
+                        Event::Tick
+                    },
                 ),
             )
             .await;
-            if driver.diagnostics.due(Instant::now()) {
-                driver.report_diagnostics();
-            }
+            let now = Instant::now();
             match event {
                 Event::Stop => break,
-                Event::Imu(Err(e)) => driver.unreadable(imu_topic, &e),
-                Event::Matched => matched = true,
-                Event::Imu(Ok((msg, _))) => {
-                    matched = true;
-                    last_imu = Instant::now();
-                    driver.imu(&msg, last_imu);
-                }
-                Event::Idle => {
-                    driver.flush_path();
-                    let since = last_imu.elapsed();
-                    if since >= warning_period && last_warning.elapsed() >= warning_period {
-                        last_warning = Instant::now();
-                        warn!(
-                            "no IMU message on {imu_topic} for {:.0} s ({} publisher(s) matched)",
-                            since.as_secs_f64(),
-                            if matched {
-                                imu.get_publisher_count(node)
-                            } else {
-                                0
-                            }
-                        );
-                    }
-                }
+                Event::Imu(i, Ok((msg, _))) => crowd.streams[i].imu(&msg, now, &crowd.shared),
+                Event::Imu(i, Err(e)) => crowd.streams[i].unreadable(&e),
+                Event::Matched(i) => crowd.streams[i].matched = true,
+                Event::Tick => {}
+            }
+            if crowd.batch_due(now).is_some_and(|due| due <= now) {
+                crowd.run_waiting();
+            }
+            if now >= next_housekeeping {
+                crowd.housekeeping(now, subscriptions, node);
+                next_housekeeping = now + HOUSEKEEPING;
             }
         }
-    });
+    }));
 }
 
 impl NodeStats {
+    /// Adds another stream's.
+    fn add(&mut self, other: &NodeStats) {
+        self.imu_messages += other.imu_messages;
+        self.counters.add(&other.counters);
+        self.odometry_published += other.odometry_published;
+        self.paths_published += other.paths_published;
+        self.publish_errors += other.publish_errors;
+        self.unreadable += other.unreadable;
+        self.latency.merge(&other.latency);
+    }
+
     /// One line of what a run did, for the shutdown log.
     fn summary(&self) -> String {
         format!(
@@ -468,164 +606,6 @@ fn size_threads(threads: usize) {
             "node.threads {threads} not applied: this process already runs {} inference threads",
             rayon::current_num_threads()
         );
-    }
-}
-
-/// The node's per-message work: pipeline in, messages out, counts and throttled logs.
-struct Driver {
-    pipeline: Pipeline,
-    outputs: Outputs,
-    publishers: Publishers,
-    diagnostics: Diagnostics,
-    stats: NodeStats,
-    estimates: Vec<Estimate>,
-    /// Counters as of the last drop log line.
-    logged: Counters,
-    last_drop_log: Instant,
-    /// Whether the first message's `frame_id` was compared with `output.base_frame`.
-    frame_checked: bool,
-    base_frame: String,
-    /// Unreadable messages as of the last line about them.
-    unreadable_logged: u64,
-    last_unreadable_log: Option<Instant>,
-}
-
-impl Driver {
-    fn new(
-        pipeline: Pipeline,
-        outputs: Outputs,
-        publishers: Publishers,
-        diagnostics: Diagnostics,
-        base_frame: String,
-    ) -> Self {
-        Driver {
-            pipeline,
-            outputs,
-            publishers,
-            diagnostics,
-            stats: NodeStats::default(),
-            estimates: Vec::new(),
-            logged: Counters::default(),
-            last_drop_log: Instant::now(),
-            frame_checked: false,
-            base_frame,
-            unreadable_logged: 0,
-            last_unreadable_log: None,
-        }
-    }
-
-    /// `taken`: when the message left DDS, the start of the latency measured.
-    fn imu(&mut self, msg: &msgs::Imu, taken: Instant) {
-        self.stats.imu_messages += 1;
-        self.diagnostics.imu(taken, &msg.header.frame_id);
-        if !self.frame_checked {
-            self.frame_checked = true;
-            if msg.header.frame_id != self.base_frame {
-                info!(
-                    "the IMU's frame_id is {:?}: its axes are published as {:?} (output.base_frame; \
-                     docs/node.md, Frames)",
-                    msg.header.frame_id, self.base_frame
-                );
-            }
-        }
-        let outcome = self
-            .pipeline
-            .push(&ImuSample::from(msg), &mut self.estimates);
-        let c = self.pipeline.counters();
-        match outcome {
-            Outcome::AcceptedAfterGap(seconds) => info!(
-                "IMU stamps jump {seconds:.3} s: window restarted, position held (gaps {}, \
-                 dropped {})",
-                c.gaps,
-                c.dropped()
-            ),
-            Outcome::AcceptedAfterClockJump(seconds) => warn!(
-                "IMU stamps went back {seconds:.3} s (clock reset?): stream restarted, position \
-                 held, path cleared (clock jumps {})",
-                c.clock_jumps
-            ),
-            _ => {}
-        }
-        let completed = !self.estimates.is_empty();
-        for e in self.estimates.drain(..) {
-            self.publishers
-                .publish(&mut self.outputs, &e, &mut self.stats);
-        }
-        if completed {
-            let latency = taken.elapsed();
-            self.stats.latency.record(latency);
-            self.diagnostics.latency(latency);
-        }
-        if self.pipeline.counters().dropped() > self.logged.dropped()
-            && self.last_drop_log.elapsed() >= DROP_LOG_PERIOD
-        {
-            self.log_drops();
-        }
-    }
-
-    /// Counts a message that did not decode; logs at most once per [`DROP_LOG_PERIOD`].
-    fn unreadable(&mut self, topic: &str, e: &ros2_client::ReadError) {
-        self.stats.unreadable += 1;
-        if self
-            .last_unreadable_log
-            .is_none_or(|t| t.elapsed() >= DROP_LOG_PERIOD)
-        {
-            warn!(
-                "{topic}: {} unreadable message(s) skipped ({} in all), latest: {e:?}",
-                self.stats.unreadable - self.unreadable_logged,
-                self.stats.unreadable
-            );
-            self.unreadable_logged = self.stats.unreadable;
-            self.last_unreadable_log = Some(Instant::now());
-        }
-    }
-
-    fn report_diagnostics(&mut self) {
-        let totals = Totals {
-            imu_messages: self.stats.imu_messages,
-            unreadable: self.stats.unreadable,
-            counters: self.pipeline.counters(),
-            odometry_published: self.stats.odometry_published,
-            publish_errors: self.stats.publish_errors,
-        };
-        let wall_ns = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as i64);
-        let report = self.diagnostics.report(totals, Instant::now(), wall_ns);
-        if let Err(err) = self.publishers.diagnostics.publish(report) {
-            self.stats.publish_errors += 1;
-            warn!("diagnostics not published: {err:?}");
-        }
-    }
-
-    fn flush_path(&mut self) {
-        if let Some(path) = self.outputs.flush_path() {
-            self.publishers.publish_path(path, &mut self.stats);
-        }
-    }
-
-    fn log_drops(&mut self) {
-        let (now, before) = (self.pipeline.counters(), self.logged);
-        warn!(
-            "dropped {} IMU samples (non-finite {}, no orientation {}, out of order {}); {} in \
-             all",
-            now.dropped() - before.dropped(),
-            now.non_finite - before.non_finite,
-            now.no_orientation - before.no_orientation,
-            now.out_of_order - before.out_of_order,
-            now.dropped()
-        );
-        self.logged = now;
-        self.last_drop_log = Instant::now();
-    }
-
-    fn finish(mut self) -> NodeStats {
-        self.flush_path();
-        if self.pipeline.counters().dropped() > self.logged.dropped() {
-            self.log_drops();
-        }
-        self.stats.counters = self.pipeline.counters();
-        self.stats
     }
 }
 

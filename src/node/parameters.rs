@@ -77,6 +77,8 @@ fn value(v: &Value) -> ParameterValue {
         Value::Number(n) if n.is_f64() => ParameterValue::Double(n.as_f64().unwrap_or_default()),
         Value::Number(n) => ParameterValue::Integer(n.as_i64().unwrap_or_default()),
         Value::String(s) => ParameterValue::String(s.clone()),
+        // An empty list (`node.inputs` by default) is a list of names.
+        Value::Sequence(items) if items.is_empty() => ParameterValue::StringArray(Vec::new()),
         Value::Sequence(items) if items.iter().all(|i| i.is_bool()) => {
             ParameterValue::BooleanArray(items.iter().filter_map(Value::as_bool).collect())
         }

@@ -210,7 +210,10 @@ fn shipped_weights_load_and_run() {
             "{name}"
         );
         assert!(measured.drift.is_some(), "{name}");
-        let v = source.velocity(&Window { samples: &samples });
+        let v = source.velocity(&Window {
+            samples: &samples,
+            index: 0,
+        });
         assert!(
             v.x.is_finite() && v.y.is_finite() && v.norm() < 10.0,
             "{name}: {v}"
@@ -406,9 +409,13 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
             ..Inference::default()
         };
         let mut source = NetworkSource::load(path, "ronin-resnet", inference).unwrap();
-        let v = source.velocity(&Window { samples: &walk });
+        let v = source.velocity(&Window {
+            samples: &walk,
+            index: 0,
+        });
         let w = source.velocity(&Window {
             samples: &turned(turn),
+            index: 0,
         });
         assert!(v.norm() > 0.05, "{v}");
         (turn * v - w).norm()
@@ -421,8 +428,8 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
     assert!(ensemble < 1e-4, "ensemble off by {ensemble} m/s");
     assert!(single > 1e-3, "single pass off by only {single} m/s");
 
-    // The cycled ensemble spends the same turns on consecutive windows: over four repeats of
-    // one window it averages to the window's own ensemble.
+    // The cycled ensemble spends the same turns on consecutive windows (by their index): over
+    // four repeats of one window it averages to the window's own ensemble.
     let mut each = NetworkSource::load(
         &shipped,
         "ronin-resnet",
@@ -442,11 +449,14 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
         },
     )
     .unwrap();
-    let window = Window { samples: &walk };
+    let window = |index| Window {
+        samples: &walk,
+        index,
+    };
     let mut passes = Vec::new();
-    cycle.velocities(&[window, window, window, window], &mut passes);
+    cycle.velocities(&[0, 1, 2, 3].map(window), &mut passes);
     let mean = passes.iter().sum::<nalgebra::Vector2<f64>>() / 4.0;
-    let off = (mean - each.velocity(&window)).norm();
+    let off = (mean - each.velocity(&window(0))).norm();
     assert!(off < 1e-5, "cycle off the ensemble by {off} m/s");
     assert!((passes[0] - passes[1]).norm() > 1e-3, "the turns differ");
     assert_eq!((cycle.span(), each.span()), (4, 1));
@@ -647,4 +657,112 @@ fn eval_ranks_the_paper_networks_cbam_placements() {
         );
     }
     assert!(!table.contains("pdr"), "{table}");
+}
+
+/// A crowd's batch changes no stream's output: windows of three streams pooled through one
+/// shared network, at whatever moments they come due together, give each stream what its own
+/// pipeline gives, within 1e-5 m/s, on every kernel path this CPU has, burn's included, and in
+/// both yaw ensemble modes.
+#[test]
+fn pooled_streams_get_what_each_stream_gets_alone() {
+    use inertial_odometry::imu::ImuSample;
+    use inertial_odometry::nets::sgemm::Kernel;
+    use inertial_odometry::nets::source::{Inference, NetworkSource, Runner, YawMode};
+    use inertial_odometry::pipeline::{Estimate, Pipeline, PipelineConfig};
+    use inertial_odometry::sim::{Event, SimConfig, SimError, simulate};
+    use inertial_odometry::sources::WeightsPaths;
+    use inertial_odometry::velocity::VelocitySource;
+    let streams: Vec<Vec<ImuSample>> = (0..3)
+        .map(|seed| {
+            let config = SimConfig {
+                seed,
+                duration: 4.0,
+                ..SimConfig::default()
+            };
+            let mut out = Vec::new();
+            simulate::<SimError>(&config, |e| {
+                if let Event::Imu(m) = e {
+                    out.push(ImuSample::from(&m));
+                }
+                Ok(())
+            })
+            .unwrap();
+            out
+        })
+        .collect();
+    let config = PipelineConfig::default();
+    let alone = |source: &NetworkSource| -> Vec<Vec<Estimate>> {
+        streams
+            .iter()
+            .map(|samples| {
+                let mut p = Pipeline::new(&config, source.share().unwrap());
+                let mut out = Vec::new();
+                for s in samples {
+                    p.push(s, &mut out);
+                }
+                out
+            })
+            .collect()
+    };
+    let pooled = |source: &NetworkSource| -> Vec<Vec<Estimate>> {
+        let mut pipelines: Vec<Pipeline> = (0..streams.len())
+            .map(|_| Pipeline::new(&config, source.share().unwrap()))
+            .collect();
+        let mut outs = vec![Vec::new(); streams.len()];
+        let mut shared = source.share().unwrap();
+        let longest = streams.iter().map(Vec::len).max().unwrap();
+        for i in 0..longest {
+            for ((p, out), samples) in pipelines.iter_mut().zip(outs.iter_mut()).zip(&streams) {
+                if let Some(s) = samples.get(i) {
+                    p.gather(s, out);
+                }
+            }
+            if i % 13 == 0 {
+                let mut crowd: Vec<(&mut Pipeline, &mut Vec<Estimate>)> =
+                    pipelines.iter_mut().zip(outs.iter_mut()).collect();
+                Pipeline::finish_pooled(shared.as_mut(), &mut crowd);
+            }
+        }
+        for (p, out) in pipelines.iter_mut().zip(outs.iter_mut()) {
+            p.finish(out);
+        }
+        outs
+    };
+    let mut runners: Vec<Runner> = [Kernel::Avx512, Kernel::Avx2, Kernel::Portable]
+        .into_iter()
+        .filter(|k| k.available())
+        .map(Runner::Engine)
+        .collect();
+    runners.push(Runner::Burn);
+    let paths = WeightsPaths::default();
+    for (name, file) in [
+        ("ronin-resnet", &paths.ronin_resnet),
+        ("res2net-cbam", &paths.res2net_cbam),
+    ] {
+        for &kernel in &runners {
+            for yaw_mode in [YawMode::Cycle, YawMode::Each] {
+                // The paper network once per kernel: it is the slow one.
+                if name == "res2net-cbam" && (yaw_mode == YawMode::Each || kernel == Runner::Burn) {
+                    continue;
+                }
+                let inference = Inference {
+                    kernel,
+                    yaw_mode,
+                    ..Inference::default()
+                };
+                let source = NetworkSource::load(&paths.resolve(file), name, inference).unwrap();
+                let (want, got) = (alone(&source), pooled(&source));
+                for (want, got) in want.iter().zip(&got) {
+                    assert_eq!(want.len(), got.len());
+                    assert!(want.len() > 50, "{}", want.len());
+                    for (a, b) in want.iter().zip(got) {
+                        assert_eq!(a.stamp_ns, b.stamp_ns);
+                        let off = (a.velocity - b.velocity).norm();
+                        assert!(off <= 1e-5, "{name} {kernel} {yaw_mode}: {off} m/s");
+                        assert!((a.position - b.position).norm() <= 1e-5, "{name} {kernel}");
+                    }
+                }
+            }
+        }
+    }
 }

@@ -149,6 +149,18 @@ impl Counters {
     pub fn dropped(&self) -> u64 {
         self.non_finite + self.no_orientation + self.out_of_order
     }
+
+    /// Adds `other`'s counts (several streams' totals).
+    pub fn add(&mut self, other: &Counters) {
+        self.accepted += other.accepted;
+        self.non_finite += other.non_finite;
+        self.no_orientation += other.no_orientation;
+        self.out_of_order += other.out_of_order;
+        self.gaps += other.gaps;
+        self.clock_jumps += other.clock_jumps;
+        self.saturated += other.saturated;
+        self.ahrs += other.ahrs;
+    }
 }
 
 /// A clipped accelerometer repeats its rail value: an axis above 1.5 g that reads exactly what it
@@ -175,6 +187,8 @@ pub struct Pipeline {
     batch: usize,
     /// Samples of the windows waiting for the source, `window` each.
     pending: Vec<AlignedSample>,
+    /// The first waiting window's [`Window::index`].
+    pending_index: usize,
     velocities: Vec<Vector2<f64>>,
     recent: Recent,
 }
@@ -243,6 +257,21 @@ impl Recent {
     }
 }
 
+/// `samples` cut into windows of `size`, the first of them window `first` of its stream.
+fn windows(
+    samples: &[AlignedSample],
+    size: usize,
+    first: usize,
+) -> impl Iterator<Item = Window<'_>> {
+    samples
+        .chunks(size)
+        .enumerate()
+        .map(move |(i, samples)| Window {
+            samples,
+            index: first + i,
+        })
+}
+
 impl Pipeline {
     pub fn new(config: &PipelineConfig, source: Box<dyn VelocitySource>) -> Self {
         Pipeline {
@@ -257,6 +286,7 @@ impl Pipeline {
             stride: config.stride.max(1),
             batch: config.batch.max(1),
             pending: Vec::new(),
+            pending_index: 0,
             velocities: Vec::new(),
             recent: Recent {
                 span: source.span().max(1),
@@ -272,6 +302,26 @@ impl Pipeline {
 
     /// Feeds one IMU sample; appends the estimates it completes to `out`.
     pub fn push(&mut self, sample: &ImuSample, out: &mut Vec<Estimate>) -> Outcome {
+        self.take(sample, out, self.batch)
+    }
+
+    /// Feeds one IMU sample and leaves the windows it completes waiting, for [`finish`] or for
+    /// [`finish_pooled`] with other streams' (a crowd node's batch). A restart still finishes
+    /// the windows before it first, on this pipeline's own source.
+    ///
+    /// [`finish`]: Pipeline::finish
+    /// [`finish_pooled`]: Pipeline::finish_pooled
+    pub fn gather(&mut self, sample: &ImuSample, out: &mut Vec<Estimate>) -> Outcome {
+        self.take(sample, out, usize::MAX)
+    }
+
+    /// Windows waiting for their velocities.
+    pub fn waiting(&self) -> usize {
+        self.pending.len() / self.window.max(1)
+    }
+
+    /// Runs the source once a batch of `batch` windows waits.
+    fn take(&mut self, sample: &ImuSample, out: &mut Vec<Estimate>, batch: usize) -> Outcome {
         self.grid.clear();
         let outcome = self.accept(sample);
         self.counters.count(outcome);
@@ -285,9 +335,12 @@ impl Pipeline {
         }
         for s in std::mem::take(&mut self.grid) {
             if let Some(window) = self.windower.push(s) {
+                if self.pending.is_empty() {
+                    self.pending_index = window.index;
+                }
                 self.pending.extend_from_slice(window.samples);
             }
-            if self.pending.len() >= self.batch * self.window {
+            if self.waiting() >= batch {
                 self.finish(out);
             }
         }
@@ -299,15 +352,50 @@ impl Pipeline {
         if self.pending.is_empty() {
             return;
         }
-        let windows: Vec<Window<'_>> = self
-            .pending
-            .chunks(self.window)
-            .map(|samples| Window { samples })
-            .collect();
+        let windows: Vec<Window<'_>> =
+            windows(&self.pending, self.window, self.pending_index).collect();
         self.velocities.clear();
         self.source.velocities(&windows, &mut self.velocities);
-        for (window, &velocity) in windows.iter().zip(&self.velocities) {
-            let span = self.recent.push(window, velocity);
+        let velocities = std::mem::take(&mut self.velocities);
+        self.complete(&velocities, out);
+        self.velocities = velocities;
+    }
+
+    /// Runs the windows waiting in every pipeline of `crowd` through `shared` in one call,
+    /// appending each pipeline's estimates to its own list. `shared` is a
+    /// [`VelocitySource::share`] of theirs, so each stream gets what its own [`finish`] gives,
+    /// to float rounding.
+    ///
+    /// [`finish`]: Pipeline::finish
+    pub fn finish_pooled(
+        shared: &mut dyn VelocitySource,
+        crowd: &mut [(&mut Pipeline, &mut Vec<Estimate>)],
+    ) {
+        let mut velocities = Vec::new();
+        {
+            let windows: Vec<Window<'_>> = crowd
+                .iter()
+                .flat_map(|(p, _)| windows(&p.pending, p.window, p.pending_index))
+                .collect();
+            if windows.is_empty() {
+                return;
+            }
+            shared.velocities(&windows, &mut velocities);
+        }
+        let mut rest = &velocities[..];
+        for (pipeline, out) in crowd.iter_mut() {
+            let (own, after) = rest.split_at(pipeline.waiting());
+            pipeline.complete(own, out);
+            rest = after;
+        }
+    }
+
+    /// Integrates the waiting windows' `velocities` into estimates.
+    fn complete(&mut self, velocities: &[Vector2<f64>], out: &mut Vec<Estimate>) {
+        for (window, &velocity) in
+            windows(&self.pending, self.window, self.pending_index).zip(velocities)
+        {
+            let span = self.recent.push(&window, velocity);
             let stamp_ns = span.centre_ns;
             let position = self.integrator.step(stamp_ns, span.velocity);
             // The newest window's sample at the stamp (its first, for spans over a window long).
@@ -489,6 +577,84 @@ mod tests {
             );
             assert_eq!(single.len(), 81);
         }
+    }
+
+    /// A source that keeps no state: the window's index and its first sample's x acceleration.
+    struct Indexed;
+
+    impl VelocitySource for Indexed {
+        fn velocity(&mut self, window: &Window<'_>) -> Vector2<f64> {
+            Vector2::new(window.index as f64, window.samples[0].accel.x)
+        }
+
+        fn span(&self) -> usize {
+            4
+        }
+
+        fn share(&self) -> Option<Box<dyn VelocitySource>> {
+            Some(Box::new(Indexed))
+        }
+    }
+
+    /// Streams whose windows run pooled through one shared source, at whatever moments they
+    /// come due together, get exactly what each stream's own pipeline gives: holes included.
+    #[test]
+    fn pooled_streams_get_what_each_pipeline_gives_alone() {
+        let stream = |k: usize| -> Vec<ImuSample> {
+            let mut t = k as i64 * 1_700_000;
+            (0..900)
+                .map(|i| {
+                    // Stream 1 has a 0.5 s hole at sample 400.
+                    t += if k == 1 && i == 400 {
+                        500_000_000
+                    } else {
+                        5_000_000
+                    };
+                    let mut s = sample(t);
+                    s.accel.x = (k * 1000 + i) as f64;
+                    s
+                })
+                .collect()
+        };
+        let streams: Vec<Vec<ImuSample>> = (0..3).map(stream).collect();
+        let alone: Vec<Vec<Estimate>> = streams
+            .iter()
+            .map(|samples| {
+                let mut p = Pipeline::new(&PipelineConfig::default(), Box::new(Indexed));
+                let mut out = Vec::new();
+                samples.iter().for_each(|s| {
+                    p.push(s, &mut out);
+                });
+                out
+            })
+            .collect();
+        let mut pipelines: Vec<Pipeline> = (0..3)
+            .map(|_| Pipeline::new(&PipelineConfig::default(), Box::new(Indexed)))
+            .collect();
+        let mut outs = vec![Vec::new(); 3];
+        let mut shared = Indexed;
+        for i in 0..900 {
+            for ((p, out), samples) in pipelines.iter_mut().zip(outs.iter_mut()).zip(&streams) {
+                p.gather(&samples[i], out);
+            }
+            // Batches of uneven sizes: every 7th sample, and the streams' windows interleaved.
+            if i % 7 == 0 {
+                let mut crowd: Vec<(&mut Pipeline, &mut Vec<Estimate>)> =
+                    pipelines.iter_mut().zip(outs.iter_mut()).collect();
+                Pipeline::finish_pooled(&mut shared, &mut crowd);
+                assert!(crowd.iter().all(|(p, _)| p.waiting() == 0));
+            }
+        }
+        for (p, out) in pipelines.iter_mut().zip(outs.iter_mut()) {
+            p.finish(out);
+        }
+        assert_eq!(outs, alone);
+        assert!(
+            alone[1]
+                .iter()
+                .any(|e| e.velocity.x == 0.0 && e.span_first_ns > 2_000_000_000)
+        );
+        assert_eq!(alone[0].len(), 71);
     }
 
     /// Velocity k on the k-th window since a restart, averaged over spans of 4 windows.

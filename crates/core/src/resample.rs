@@ -125,6 +125,10 @@ impl Resampler {
 #[derive(Debug, Clone, Copy)]
 pub struct Window<'a> {
     pub samples: &'a [AlignedSample],
+    /// Windows before this one since the stream (re)started: what a source that varies by
+    /// window (a network's cycled yaw turn) keys on, so it keeps no state of its own and one
+    /// call may run the windows of several streams.
+    pub index: usize,
 }
 
 impl Window<'_> {
@@ -150,6 +154,8 @@ pub struct Windower {
     buf: VecDeque<AlignedSample>,
     since_emit: usize,
     emitted: bool,
+    /// Windows emitted since the last reset.
+    windows: usize,
 }
 
 impl Windower {
@@ -160,6 +166,7 @@ impl Windower {
             buf: VecDeque::with_capacity(size + 1),
             since_emit: 0,
             emitted: false,
+            windows: 0,
         }
     }
 
@@ -167,6 +174,7 @@ impl Windower {
         self.buf.clear();
         self.since_emit = 0;
         self.emitted = false;
+        self.windows = 0;
     }
 
     /// Adds a grid sample; returns the window when one is due.
@@ -181,8 +189,10 @@ impl Windower {
         }
         self.emitted = true;
         self.since_emit = 0;
+        self.windows += 1;
         Some(Window {
             samples: self.buf.make_contiguous(),
+            index: self.windows - 1,
         })
     }
 }

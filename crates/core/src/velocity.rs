@@ -60,6 +60,16 @@ pub trait VelocitySource: Send {
     /// The stream restarted after a hole: forget anything carried between windows.
     fn reset(&mut self) {}
 
+    /// Another handle on this source for another stream, when it carries nothing between windows
+    /// but what the windows themselves carry ([`Window::index`]): one call of it may then run
+    /// several streams' windows together ([`Pipeline::finish_pooled`], a crowd node's batch).
+    /// `None` for a source with state of its own (PDR's step detector).
+    ///
+    /// [`Pipeline::finish_pooled`]: crate::pipeline::Pipeline::finish_pooled
+    fn share(&self) -> Option<Box<dyn VelocitySource>> {
+        None
+    }
+
     /// This source's error measured on validation bags: what the odometry's covariance is made
     /// from. `None` when never measured.
     fn measured_error(&self) -> Option<VelocityError> {
@@ -74,6 +84,10 @@ pub struct Zero;
 impl VelocitySource for Zero {
     fn velocity(&mut self, _window: &Window<'_>) -> Vector2<f64> {
         Vector2::zeros()
+    }
+
+    fn share(&self) -> Option<Box<dyn VelocitySource>> {
+        Some(Box::new(Zero))
     }
 
     fn measured_error(&self) -> Option<VelocityError> {

@@ -11,7 +11,8 @@
 //! (a batch-1 window deep in the network has 7 columns) is computed transposed, so the wide
 //! vector side runs along the long dimension. Such a product does a few multiply-adds per weight it reads, so memory bounds it:
 //! its weight panels are kept in f16 (converted to f32 in registers; the weights files store f16
-//! anyway) to halve the traffic.
+//! anyway) to halve the traffic. The wide layout holds the same f16 values widened, so a product's
+//! result does not depend on which way it ran.
 //!
 //! Where the CPU has AVX512_BF16, [`Precision::Auto`] multiplies in bfloat16 with f32 sums
 //! (`vdpbf16ps`: two multiply-adds per lane per instruction, on the same pipes and at the same
@@ -155,7 +156,7 @@ pub enum Precision {
     /// bf16 products on every kernel: in hardware where `Auto` has them, else emulated (both
     /// operands rounded to bf16 as the hardware kernel rounds them, f32 sums; slower than f32).
     Bf16,
-    /// f32 products (weights of narrow products in f16).
+    /// f32 products (of weights held in f16 by the AVX kernels).
     F32,
 }
 
@@ -243,10 +244,13 @@ impl Packed {
             let nr = kernel.nr();
             let mut panels = vec![0; rows.div_ceil(nr) * depth * nr];
             let mut tiles = vec![0.0; rows.div_ceil(MR) * depth * MR];
+            // Both layouts hold the same f16 values, so a window's velocity does not depend on
+            // the batch it ran in (a crowd's pooled windows equal each stream's alone).
             for (i, row) in a.chunks_exact(depth).enumerate() {
                 for (kk, v) in row.iter().enumerate() {
-                    panels[(i / nr * depth + kk) * nr + i % nr] = half::f16::from_f32(*v).to_bits();
-                    tiles[(i / MR * depth + kk) * MR + i % MR] = *v;
+                    let v = half::f16::from_f32(*v);
+                    panels[(i / nr * depth + kk) * nr + i % nr] = v.to_bits();
+                    tiles[(i / MR * depth + kk) * MR + i % MR] = v.to_f32();
                 }
             }
             Layout::Tiled { panels, tiles }

@@ -1,6 +1,7 @@
 //! A network as a velocity source: windows in, velocities out, through the inference engine.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use nalgebra::{UnitComplex, Vector2};
 
@@ -92,14 +93,19 @@ impl std::fmt::Display for YawMode {
     }
 }
 
+/// A network loaded for inference. It keeps no state between windows (the cycled turn is the
+/// window's [`Window::index`]), so every stream's handle shares one copy of the weights.
+#[derive(Clone)]
 pub struct NetworkSource {
+    shared: Arc<Network>,
+}
+
+struct Network {
     net: FastNet,
     info: WeightsInfo,
     /// The ensemble's turns.
     turns: Vec<UnitComplex<f64>>,
     mode: YawMode,
-    /// Windows run since the last restart: the next window's turn under `YawMode::Cycle`.
-    windows_run: usize,
 }
 
 impl NetworkSource {
@@ -114,18 +120,19 @@ impl NetworkSource {
             inference.yaw_ensemble.max(1)
         };
         Ok(NetworkSource {
-            net: FastNet::for_runner(net.fold(), inference.kernel, inference.precision),
-            info,
-            turns: (0..n)
-                .map(|k| UnitComplex::new(std::f64::consts::TAU * k as f64 / n as f64))
-                .collect(),
-            mode: inference.yaw_mode,
-            windows_run: 0,
+            shared: Arc::new(Network {
+                net: FastNet::for_runner(net.fold(), inference.kernel, inference.precision),
+                info,
+                turns: (0..n)
+                    .map(|k| UnitComplex::new(std::f64::consts::TAU * k as f64 / n as f64))
+                    .collect(),
+                mode: inference.yaw_mode,
+            }),
         })
     }
 
     pub fn info(&self) -> &WeightsInfo {
-        &self.info
+        &self.shared.info
     }
 }
 
@@ -140,10 +147,11 @@ impl VelocitySource for NetworkSource {
         let Some(n) = windows.first().map(|w| w.samples.len()) else {
             return;
         };
+        let network = &*self.shared;
         // Passes a window.
-        let r = match self.mode {
+        let r = match network.mode {
             YawMode::Cycle => 1,
-            YawMode::Each => self.turns.len(),
+            YawMode::Each => network.turns.len(),
         };
         let mut x = Act::zeros(6, windows.len() * r, n);
         let (mut window_in, mut one) = (vec![0.0f32; 6 * n], vec![0.0f32; 6 * n]);
@@ -158,19 +166,18 @@ impl VelocitySource for NetworkSource {
                     window_in[ch * n + t] = *v as f32;
                 }
             }
-            let heading = if self.info.canonical_yaw {
+            let heading = if network.info.canonical_yaw {
                 canonical::canonicalise(&mut window_in, n)
             } else {
                 UnitComplex::identity()
             };
-            let turns = match self.mode {
+            let turns = match network.mode {
                 YawMode::Cycle => {
-                    let k = self.windows_run % self.turns.len();
-                    &self.turns[k..=k]
+                    let k = window.index % network.turns.len();
+                    &network.turns[k..=k]
                 }
-                YawMode::Each => &self.turns[..],
+                YawMode::Each => &network.turns[..],
             };
-            self.windows_run += 1;
             for (k, turn) in turns.iter().enumerate() {
                 one.copy_from_slice(&window_in);
                 canonical::turn(&mut one, n, *turn);
@@ -178,7 +185,7 @@ impl VelocitySource for NetworkSource {
                 backs.push(heading * turn.inverse());
             }
         }
-        let turned: Vec<Vector2<f64>> = self.net.velocities(&x).collect();
+        let turned: Vec<Vector2<f64>> = network.net.velocities(&x).collect();
         for (vs, backs) in turned.chunks_exact(r).zip(backs.chunks_exact(r)) {
             let sum: Vector2<f64> = vs.iter().zip(backs).map(|(v, back)| back * v).sum();
             out.push(sum / r as f64);
@@ -186,21 +193,22 @@ impl VelocitySource for NetworkSource {
     }
 
     fn span(&self) -> usize {
-        match self.mode {
-            YawMode::Cycle => self.turns.len(),
+        match self.shared.mode {
+            YawMode::Cycle => self.shared.turns.len(),
             YawMode::Each => 1,
         }
     }
 
-    fn reset(&mut self) {
-        self.windows_run = 0;
+    fn share(&self) -> Option<Box<dyn VelocitySource>> {
+        Some(Box::new(self.clone()))
     }
 
     /// The weights' own twist error, with the window error model and the drift measured for
     /// this architecture's shipped weights where the weights carry none.
     fn measured_error(&self) -> Option<VelocityError> {
-        let mut error = self.info.velocity_error?;
+        let mut error = self.shared.info.velocity_error?;
         let shipped = self
+            .shared
             .info
             .architecture
             .name()
