@@ -53,7 +53,7 @@ inertial_odometry:
       min_input_rate: 45.0        # IMU messages/s; fewer, and /diagnostics warns
       threads: 1                  # threads the network runs on (0: one per core); docs/node.md, Latency
       inputs: []                  # one namespace per phone (alice: alice/imu/data -> alice/odom); empty: one stream
-      gather_time: 0.02           # s a due window waits for other streams' to share a batch; docs/node.md, Crowds
+      gather_time: 0.01           # s a due window waits for other streams' to share a batch; docs/node.md, Crowds
     inference:
       # auto: INERTIAL_ODOMETRY_KERNEL if set, else the fastest this CPU has (avx512, avx2,
       # portable); burn: burn's own modules (the reference, slower).

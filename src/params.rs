@@ -74,7 +74,7 @@ impl Default for NodeConfig {
             min_input_rate: 45.0,
             threads: 1,
             inputs: Vec::new(),
-            gather_time: 0.02,
+            gather_time: 0.01,
         }
     }
 }

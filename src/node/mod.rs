@@ -474,6 +474,21 @@ impl Crowd {
         }
     }
 
+    /// Takes one event; false to stop.
+    fn handle(&mut self, event: Event) -> bool {
+        match event {
+            Event::Stop => return false,
+            Event::Imu(i, Ok((msg, info))) => {
+                let arrived = arrival(&info, Instant::now());
+                self.streams[i].imu(&msg, arrived, &self.shared);
+            }
+            Event::Imu(i, Err(e)) => self.streams[i].unreadable(&e),
+            Event::Matched(i) => self.streams[i].matched = true,
+            Event::Tick => {}
+        }
+        true
+    }
+
     /// Every stream's last windows run and published; the node's totals.
     fn finish(self) -> NodeStats {
         let shared = &self.shared;
@@ -489,6 +504,18 @@ impl Crowd {
         }
         all
     }
+}
+
+/// When DDS received a message (its reception stamp, on the wall clock), on the monotonic
+/// clock: where the latency measured starts, so the time it queued behind a batch counts.
+fn arrival(info: &ros2_client::MessageInfo, now: Instant) -> Instant {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64);
+    info.received_timestamp()
+        .and_then(|t| u64::try_from(wall - t.to_nanos()).ok())
+        .and_then(|ago| now.checked_sub(Duration::from_nanos(ago)))
+        .unwrap_or(now)
 }
 
 /// The event loop: each stream's messages through its pipeline, batches run when due, quiet
@@ -546,14 +573,20 @@ fn serve(
                 ),
             )
             .await;
-            let now = Instant::now();
-            match event {
-                Event::Stop => break,
-                Event::Imu(i, Ok((msg, _))) => crowd.streams[i].imu(&msg, now, &crowd.shared),
-                Event::Imu(i, Err(e)) => crowd.streams[i].unreadable(&e),
-                Event::Matched(i) => crowd.streams[i].matched = true,
-                Event::Tick => {}
+            if !crowd.handle(event) {
+                break;
             }
+            // Whatever else came meanwhile (the forwarding tasks run on this yield) is taken
+            // before a batch runs, so that a busy node runs it all in one batch.
+            smol::future::yield_now().await;
+            let mut stopped = false;
+            while let Ok(event) = received.try_recv() {
+                stopped |= !crowd.handle(event);
+            }
+            if stopped {
+                break;
+            }
+            let now = Instant::now();
             if crowd.batch_due(now).is_some_and(|due| due <= now) {
                 crowd.run_waiting();
             }

@@ -412,3 +412,96 @@ fn bad_imu_messages_are_skipped_counted_and_diagnosed() {
         .fold(0.0, f64::max);
     assert!((80.0..130.0).contains(&rate), "peak {rate} Hz");
 }
+
+/// One node, three phones: rclpy plays three bags at once on `alice/`, `bob/` and `carol/`.
+/// Each namespace gets its own odometry in its own frames, alice's equal to what replay writes
+/// for her bag; carol stops early, her `/diagnostics` status turns ERROR naming the silence,
+/// and the other two play on, unaffected.
+#[test]
+#[ignore = "full tier: loopback DDS and the Python peers"]
+fn three_streams_get_their_own_odometry_and_one_stopping_spares_the_others() {
+    let _cores = crate::cores_shared();
+    let dir = tempfile::tempdir().unwrap();
+    let bags = common::val_bags();
+    let paths: Vec<&str> = bags.iter().map(|b| b.to_str().unwrap()).collect();
+    let replay = replayed(dir.path(), paths[0], &["--batch", "1"]);
+    let expected: Vec<msgs::Odometry> = messages_in(&replay, "/odom");
+    let (seen, log, _) = exchange(
+        66,
+        &[
+            "--ros-args",
+            "-p",
+            "node.inputs:=[alice, bob, carol]",
+            "-p",
+            "node.no_imu_warning_period:=2.0",
+        ],
+        "crowd_peer.py",
+        &[
+            "--stream",
+            "alice",
+            paths[0],
+            "--stream",
+            "bob",
+            paths[1],
+            "--stream",
+            "carol",
+            paths[2],
+            "--seconds",
+            "12",
+            "--stop",
+            "carol",
+            "--stop-after",
+            "4",
+        ],
+    );
+    let odom = |ns: &str| seen["odom"][ns].as_array().unwrap().clone();
+    // One odometry a stride from the first full window on.
+    for (ns, seconds) in [("alice", 12.0), ("bob", 12.0), ("carol", 4.0)] {
+        let n = odom(ns).len() as f64;
+        let want = (seconds - 1.0) / 0.05 + 1.0;
+        assert!(
+            (n - want).abs() <= 3.0,
+            "{ns}: {n} odometry, not {want}\n{log}"
+        );
+        for o in odom(ns) {
+            assert_eq!(o["frame"], format!("{ns}/odom"));
+            assert_eq!(o["child"], format!("{ns}/base_link"));
+        }
+    }
+    for (got, want) in odom("alice").iter().zip(&expected) {
+        assert_eq!(got["stamp"].as_i64().unwrap(), want.header.stamp.to_nanos());
+        let p = &want.pose.pose.position;
+        for (axis, w) in [("x", p.x), ("y", p.y)] {
+            let g = got[axis].as_f64().unwrap();
+            assert!((g - w).abs() < 1e-4, "alice {axis}: {g} vs {w}");
+        }
+    }
+    // While alice and bob still play, carol's status is an ERROR about her silence and theirs
+    // are not.
+    let reports = seen["diagnostics"].as_array().unwrap();
+    let during = |ns: &str| -> Vec<&serde_json::Value> {
+        reports
+            .iter()
+            .filter(|r| r["name"] == format!("inertial_odometry/{ns}: IMU odometry"))
+            .filter(|r| (7.5..11.5).contains(&r["t"].as_f64().unwrap()))
+            .collect()
+    };
+    let carol = during("carol");
+    assert!(carol.len() >= 3, "{reports:?}");
+    for r in carol {
+        assert_eq!(r["level"], 2, "{r}");
+        assert!(
+            r["message"]
+                .as_str()
+                .unwrap()
+                .contains("no IMU message for"),
+            "{r}"
+        );
+    }
+    for ns in ["alice", "bob"] {
+        let mine = during(ns);
+        assert!(mine.len() >= 3, "{ns}: {reports:?}");
+        assert!(mine.iter().all(|r| r["level"] != 2), "{ns}: {mine:?}");
+    }
+    assert!(log.contains("no IMU message on /carol/imu/data"), "{log}");
+}
