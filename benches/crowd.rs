@@ -2,15 +2,18 @@
 //! its own point and offset in time, played by this process (ros2-client) to the release binary
 //! running as its own process with `node.inputs` listing them (`s00/imu/data` ...). For each
 //! network and N it reports: published / received / accepted / lost, the node's latency p50 and
-//! p99 (IMU message taken -> its odometry published, over every stream), the node's CPU seconds
-//! per stream-second while playing, its peak RSS, and how late the player ran.
+//! p99 (IMU message received by DDS -> its odometry published, over every stream), the node's CPU seconds
+//! per stream-second while playing (and the player's own CPU, the machine's idle time and the
+//! hypervisor's steal, the rest of the machine), its peak RSS, and how late the player ran.
 //!
 //! ```sh
 //! cargo bench --bench crowd -- [--streams 1,4,16,64] [--methods ronin-resnet,res2net-cbam]
 //!     [--seconds 60] [--out runs/crowd.json] [--plot docs/crowd.svg] [-p NAME:=VALUE ...]
+//! cargo bench --bench crowd -- --replot runs/crowd.json --plot docs/crowd.svg
 //! ```
 //!
-//! `-p` passes a node parameter (`-p node.gather_time:=0.01`). Loopback only (domain 92 unless
+//! `-p` passes a node parameter (`-p node.gather_time:=0.01`); `--replot` redraws a plot from an
+//! `--out` file without running anything. Loopback only (domain 92 unless
 //! ROS_DOMAIN_ID says otherwise).
 
 use std::cmp::Reverse;
@@ -27,7 +30,7 @@ use inertial_odometry::node::environment::{DiscoveryRange, Environment};
 use plotters::prelude::*;
 use ros2_client::qos::History;
 use ros2_client::{Context, Name, NodeName, NodeOptions, Publisher, QosProfile};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 const DATA: &str = "../shared/data/tyrex/val";
 const RATE: f64 = 200.0;
@@ -72,7 +75,7 @@ fn recordings() -> Vec<Vec<msgs::Imu>> {
 }
 
 /// One node run's figures.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct Row {
     method: String,
     streams: usize,
@@ -88,6 +91,12 @@ struct Row {
     cpu_per_stream_s: f64,
     /// The node's CPU over the playing, in cores.
     node_cores: f64,
+    /// This process's (the player's) CPU over the playing, in cores: the rest of the machine.
+    player_cores: f64,
+    /// The machine's time stolen by the hypervisor over the playing, % of all its CPU time.
+    steal_percent: f64,
+    /// The machine's idle time over the playing, % of all its CPU time.
+    idle_percent: f64,
     peak_rss_kib: u64,
     player_late_max_ms: f64,
     params: Vec<String>,
@@ -106,6 +115,20 @@ fn cpu_seconds(pid: u32) -> f64 {
     let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
     // SAFETY: sysconf reads a constant of the system.
     ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// The machine's CPU time so far from `/proc/stat`'s `cpu` line: (all, idle, steal), in ticks.
+fn machine_ticks() -> (f64, f64, f64) {
+    let stat = std::fs::read_to_string("/proc/stat").expect("/proc/stat");
+    let ticks: Vec<f64> = stat
+        .lines()
+        .find_map(|l| l.strip_prefix("cpu "))
+        .expect("the cpu line")
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    // user nice system idle iowait irq softirq steal (guest time is counted in user already).
+    (ticks[..8].iter().sum(), ticks[3] + ticks[4], ticks[7])
 }
 
 fn peak_rss_kib(pid: u32) -> u64 {
@@ -225,7 +248,8 @@ fn run(
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()
         .as_nanos() as i64;
-    let cpu0 = cpu_seconds(node.id());
+    let (cpu0, player0) = (cpu_seconds(node.id()), cpu_seconds(std::process::id()));
+    let machine0 = machine_ticks();
     let start = Instant::now();
     let (mut published, mut late) = (0u64, Duration::ZERO);
     while let Some(Reverse((at, i, k))) = due.pop() {
@@ -247,6 +271,9 @@ fn run(
     }
     let played = start.elapsed().as_secs_f64();
     let cpu = cpu_seconds(node.id()) - cpu0;
+    let player_cpu = cpu_seconds(std::process::id()) - player0;
+    let machine = machine_ticks();
+    let all = machine.0 - machine0.0;
     thread::sleep(Duration::from_secs(2));
     let rss = peak_rss_kib(node.id());
     stop(node);
@@ -279,6 +306,9 @@ fn run(
         p99_ms: ms("p99 "),
         cpu_per_stream_s: cpu / (n as f64 * played),
         node_cores: cpu / played,
+        player_cores: player_cpu / played,
+        steal_percent: 100.0 * (machine.2 - machine0.2) / all,
+        idle_percent: 100.0 * (machine.1 - machine0.1) / all,
         peak_rss_kib: rss,
         player_late_max_ms: late.as_secs_f64() * 1e3,
         params: params.to_vec(),
@@ -295,20 +325,28 @@ fn plot(rows: &[Row], path: &Path) -> Result<(), Box<dyn std::error::Error>> {
     methods.dedup();
     type Figure = fn(&Row) -> f64;
     let figures: [(&str, Figure); 2] = [
-        ("node CPU s per stream-second", |r| r.cpu_per_stream_s),
-        ("latency p99, ms", |r| r.p99_ms),
+        ("node CPU s per stream-second (log scale)", |r| {
+            r.cpu_per_stream_s
+        }),
+        ("latency p99, ms (log scale)", |r| r.p99_ms),
     ];
     for (panel, (label, value)) in panels.iter().zip(figures) {
-        let top = rows.iter().map(value).fold(0.0, f64::max) * 1.15;
+        let top = rows.iter().map(value).fold(0.0, f64::max) * 1.3;
+        let bottom = rows.iter().map(value).fold(f64::INFINITY, f64::min) / 1.3;
         let mut chart = ChartBuilder::on(panel)
             .caption(label, ("sans-serif", 18))
             .margin(12)
             .x_label_area_size(36)
             .y_label_area_size(56)
-            .build_cartesian_2d((0.8..most * 1.25).log_scale(), 0.0..top.max(1e-3))?;
+            .build_cartesian_2d(
+                (0.8..most * 1.25).log_scale(),
+                (bottom.min(top / 2.0)..top).log_scale(),
+            )?;
         chart
             .configure_mesh()
             .x_desc("streams on one node")
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v))
             .draw()?;
         for (c, method) in methods.iter().enumerate() {
             let colour = Palette99::pick(c).to_rgba();
@@ -335,6 +373,12 @@ fn plot(rows: &[Row], path: &Path) -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
+/// A tick label without the float noise of a log axis (0.30000000000000004).
+fn tick(v: f64) -> String {
+    let s = format!("{v:.3}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
 fn main() {
     let args: Vec<String> = std::env::args()
         .skip(1)
@@ -345,6 +389,7 @@ fn main() {
     let mut seconds = 60.0;
     let mut out = None;
     let mut svg = None;
+    let mut replot = None;
     let mut params = Vec::new();
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -364,9 +409,25 @@ fn main() {
             "--seconds" => seconds = value().parse().expect("--seconds S"),
             "--out" => out = Some(PathBuf::from(value())),
             "--plot" => svg = Some(PathBuf::from(value())),
+            "--replot" => replot = Some(PathBuf::from(value())),
             "-p" => params.push(value()),
             other => panic!("unknown argument {other:?} (see the doc comment of benches/crowd.rs)"),
         }
+    }
+    if let Some(json) = replot {
+        let rows: Vec<Row> = serde_json::from_str(
+            &std::fs::read_to_string(&json).expect("read the --replot results"),
+        )
+        .expect("a crowd bench's --out file");
+        let svg = svg.expect("--replot needs --plot FILE");
+        plot(&rows, &svg).expect("write the plot");
+        println!(
+            "{} runs from {} plotted to {}",
+            rows.len(),
+            json.display(),
+            svg.display()
+        );
+        return;
     }
     let domain = std::env::var("ROS_DOMAIN_ID")
         .ok()
@@ -388,15 +449,16 @@ fn main() {
     );
     println!(
         "| method | streams | published | received | accepted | lost | p50 ms | p99 ms | CPU s \
-         per stream-s | node cores | peak RSS MiB | player late ms |"
+         per stream-s | node cores | player cores | idle % | steal % | peak RSS MiB | player late ms |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut rows = Vec::new();
     for method in &methods {
         for &n in &streams {
             let r = run(method, n, seconds, &params, &recordings, &env, &work);
             println!(
-                "| {} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.4} | {:.2} | {:.0} | {:.1} |",
+                "| {} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.4} | {:.2} | {:.2} | {:.1} | {:.2} | {:.0} | \
+                 {:.1} |",
                 r.method,
                 r.streams,
                 r.published,
@@ -407,6 +469,9 @@ fn main() {
                 r.p99_ms,
                 r.cpu_per_stream_s,
                 r.node_cores,
+                r.player_cores,
+                r.idle_percent,
+                r.steal_percent,
                 r.peak_rss_kib as f64 / 1024.0,
                 r.player_late_max_ms
             );

@@ -1,5 +1,6 @@
-//! The node's own latency: IMU message taken from DDS -> the odometry it completed published
-//! (pipeline, velocity source and the DDS write), p50 and p99, per method. `zero` is the node
+//! The node's own latency: IMU message received by DDS (its reception stamp, so time queued
+//! counts) -> the odometry it completed published (pipeline, velocity source and the DDS
+//! write), p50 and p99, per method. `zero` is the node
 //! without a network; the networks add their inference.
 //!
 //! In one process on loopback (ROS_DOMAIN_ID 90 by default): a ros2-client publisher plays
@@ -132,7 +133,7 @@ fn main() {
     let messages = imu_messages(seconds);
     let kernel = Runner::from_env().expect("a kernel this CPU has");
     println!(
-        "node latency, IMU taken -> odometry published; {} IMU messages ({seconds} s of {BAG}) at \
+        "node latency, IMU received -> odometry published; {} IMU messages ({seconds} s of {BAG}) at \
          the recorded rate, loopback domain {domain}, {} cores, node.threads {}, kernel {}",
         messages.len(),
         thread::available_parallelism().map_or(1, |n| n.get()),

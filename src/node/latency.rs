@@ -1,4 +1,4 @@
-//! The node's own latency (IMU message taken from DDS -> its odometry published), kept in a
+//! The node's own latency (IMU message received by DDS -> its odometry published), kept in a
 //! fixed-size histogram so a node that runs for days does not grow.
 
 use std::time::Duration;

@@ -2,6 +2,10 @@
 //! [`Pipeline`] replay drives and publishes what [`Outputs`] makes of each estimate, so what
 //! `eval` measures on a bag is what the node publishes.
 //!
+//! One node serves one stream, or one per namespace of `node.inputs` (a crowd of phones): each
+//! has its own pipeline, outputs and status, and their due windows run through one shared
+//! network in one batch ([`Pipeline::finish_pooled`]), which gives each what it would get alone.
+//!
 //! Stamps are the IMU header stamps (never the wall clock): an odometry message is stamped with
 //! the centre of the span its velocity describes, one 1 s window (0.5 s behind the newest IMU)
 //! or, under a network's cycled yaw ensemble, the last four windows (0.575 s behind).
@@ -73,7 +77,7 @@ pub struct NodeStats {
     pub publish_errors: u64,
     /// IMU messages DDS delivered that did not decode as sensor_msgs/Imu.
     pub unreadable: u64,
-    /// IMU message taken -> the odometry it completed published.
+    /// IMU message received by DDS -> the odometry it completed published.
     pub latency: Latency,
 }
 

@@ -40,7 +40,7 @@ pub struct Stream {
     pub stats: NodeStats,
     /// Estimates made and not yet published.
     pub estimates: Vec<Estimate>,
-    /// When each message that completed a waiting window was taken from DDS, oldest first: the
+    /// When DDS received each message that completed a waiting window, oldest first: the
     /// latencies recorded once their estimates are published.
     completing: Vec<Instant>,
     /// The IMU topic, for the logs.
@@ -92,19 +92,19 @@ impl Stream {
         }
     }
 
-    /// When the oldest waiting window's message was taken.
+    /// When DDS received the oldest waiting window's message.
     pub fn waiting_since(&self) -> Option<Instant> {
         self.completing.first().copied()
     }
 
     /// Feeds one message into the pipeline, leaving the windows it completes waiting for
-    /// [`publish`](Stream::publish); `taken`: when it left DDS, the start of the latency
+    /// [`publish`](Stream::publish); `arrived`: when DDS received it, the start of the latency
     /// measured.
-    pub fn imu(&mut self, msg: &msgs::Imu, taken: Instant, shared: &Shared) {
+    pub fn imu(&mut self, msg: &msgs::Imu, arrived: Instant, shared: &Shared) {
         self.stats.imu_messages += 1;
         self.matched = true;
-        self.last_imu = Some(taken);
-        self.diagnostics.imu(taken, &msg.header.frame_id);
+        self.last_imu = Some(arrived);
+        self.diagnostics.imu(arrived, &msg.header.frame_id);
         if !self.frame_checked {
             self.frame_checked = true;
             if msg.header.frame_id != self.base_frame {
@@ -141,7 +141,7 @@ impl Stream {
             self.publish(shared);
         }
         if self.pipeline.waiting() > if flushed { 0 } else { waiting } {
-            self.completing.push(taken);
+            self.completing.push(arrived);
         }
         if self.pipeline.counters().dropped() > self.logged.dropped()
             && self.last_drop_log.elapsed() >= DROP_LOG_PERIOD
@@ -155,8 +155,8 @@ impl Stream {
         for e in std::mem::take(&mut self.estimates) {
             self.publish_estimate(&e, shared);
         }
-        for taken in self.completing.drain(..) {
-            let latency = taken.elapsed();
+        for arrived in self.completing.drain(..) {
+            let latency = arrived.elapsed();
             self.stats.latency.record(latency);
             self.diagnostics.latency(latency);
         }

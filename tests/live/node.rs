@@ -427,7 +427,7 @@ fn three_streams_get_their_own_odometry_and_one_stopping_spares_the_others() {
     let replay = replayed(dir.path(), paths[0], &["--batch", "1"]);
     let expected: Vec<msgs::Odometry> = messages_in(&replay, "/odom");
     let (seen, log, _) = exchange(
-        66,
+        70,
         &[
             "--ros-args",
             "-p",
