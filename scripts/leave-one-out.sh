@@ -14,11 +14,12 @@
 #          GROUP-NETWORK) come from the environment.
 #
 # The run lives in runs/leave-out/RUN and resumes from its checkpoint there; the scores are
-# runs/leave-out/RUN/eval.json (and eval.txt). The recipe is the shipped networks' first phase
-# (Tyrex alone, docs/networks.md) on a shorter budget: 30 epochs of 6,400 windows reach ~0.18
-# val loss where the shipped RoNIN-ResNet's 100 reached 0.15 (and the ILC legs of the second
-# phase, which triple an epoch's time, stay out), so read the figures as what the held-out group
-# costs, not as the shipped weights' own.
+# runs/leave-out/RUN/eval.json (and eval.txt), and for a Tyrex group the direction error, speed
+# ratio and ATE per carry mode (carry-modes.md, scripts/carry-modes.py). The recipe is the
+# shipped networks' first phase (Tyrex alone, docs/networks.md) on a shorter budget: 30 epochs
+# of 6,400 windows reach ~0.18 val loss where the shipped RoNIN-ResNet's 100 reached 0.15 (and
+# the ILC legs of the second phase, which triple an epoch's time, stay out), so read the figures
+# as what the held-out group costs, not as the shipped weights' own.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 net=${1:?usage: bash scripts/leave-one-out.sh NETWORK GROUP [TRAIN OPTIONS...]}
@@ -48,3 +49,6 @@ RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-2} "$bin" train --network "$net" --out "$
   --epochs "${EPOCHS:-30}" "${args[@]}" "$@" "${resume[@]}"
 "$bin" eval "$scored" --method "pdr,$net@$out/$net.bpk" --json "$out/eval.json" |
   tee "$out/eval.txt"
+if [ "$group" != ilc ]; then
+  python3 scripts/carry-modes.py "$out/eval.json" | tee "$out/carry-modes.md"
+fi
