@@ -2,9 +2,10 @@
 //! its own point and offset in time, played by this process (ros2-client) to the release binary
 //! running as its own process with `node.inputs` listing them (`s00/imu/data` ...). For each
 //! network and N it reports: published / received / accepted / lost, the node's latency p50 and
-//! p99 (IMU message received by DDS -> its odometry published, over every stream), the node's CPU seconds
-//! per stream-second while playing (and the player's own CPU, the machine's idle time and the
-//! hypervisor's steal, the rest of the machine), its peak RSS, and how late the player ran.
+//! p99 (IMU message received by DDS -> its odometry published, over every stream), the node's
+//! CPU seconds per stream-second while playing (and the player's own CPU, the machine's idle
+//! time and the hypervisor's steal, the rest of the machine), its peak RSS, and how late the
+//! player ran.
 //!
 //! ```sh
 //! cargo bench --bench crowd -- [--streams 1,4,16,64] [--methods ronin-resnet,res2net-cbam]
@@ -13,8 +14,8 @@
 //! ```
 //!
 //! `-p` passes a node parameter (`-p node.gather_time:=0.01`); `--replot` redraws a plot from an
-//! `--out` file without running anything. Loopback only (domain 92 unless
-//! ROS_DOMAIN_ID says otherwise).
+//! `--out` file without running anything. Loopback only (domain 92 unless ROS_DOMAIN_ID says
+//! otherwise).
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;

@@ -1,7 +1,7 @@
 //! The node's own latency: IMU message received by DDS (its reception stamp, so time queued
 //! counts) -> the odometry it completed published (pipeline, velocity source and the DDS
-//! write), p50 and p99, per method. `zero` is the node
-//! without a network; the networks add their inference.
+//! write), p50 and p99, per method. `zero` is the node without a network; the networks add
+//! their inference.
 //!
 //! In one process on loopback (ROS_DOMAIN_ID 90 by default): a ros2-client publisher plays
 //! a val bag's `/imu` at its recorded rate into `node::run` (on `/imu/data`), as a driver would.

@@ -22,7 +22,8 @@ def table(bags):
     for b in bags:
         by_mode[b["bag"].rsplit("_", 1)[-1]].append(b)
     modes = [m for m in ORDER if m in by_mode] + sorted(set(by_mode) - set(ORDER))
-    rows = ["| carry mode | bags | direction deg | speed ratio | ATE m |", "| --- | --- | --- | --- | --- |"]
+    rows = ["| carry mode | bags | direction deg | speed ratio | ATE m |",
+            "| --- | --- | --- | --- | --- |"]
     for name, group in [(m, by_mode[m]) for m in modes] + [("all", bags)]:
         mean = lambda key: sum(b[key] for b in group) / len(group)
         rows.append(f"| {name} | {len(group)} | {mean('direction_error_deg'):.1f} | "
