@@ -9,6 +9,7 @@ use clap::Args;
 use indicatif::ProgressBar;
 
 use super::{CliError, create_dir, on_interrupt, styled};
+use crate::nets::inputs::Inputs;
 use crate::nets::weights::Architecture;
 use crate::nets::{CbamPlacement, TrainDevice};
 use crate::pipeline::PipelineConfig;
@@ -121,6 +122,11 @@ pub struct TrainOptions {
     /// a network exactly equivariant to yaw in one pass. The weights record it and always run so.
     #[arg(long)]
     canonical_yaw: bool,
+    /// What the network reads of each sample: imu (gyro and accelerometer, 6 channels) or
+    /// imu-axes (also the phone's x, y, z axes in the same frame, 15 channels: where it points).
+    /// --init weights of imu inputs widen to imu-axes, the new channels' weights zero.
+    #[arg(long, default_value_t = Inputs::Imu)]
+    inputs: Inputs,
     /// IONet's balancing weight: its loss is the squared speed error plus this times the
     /// heading error, 2 (1 - cos), of each window (docs/networks.md). Only IONet reads it.
     #[arg(long, default_value_t = 1.0, value_parser = non_negative)]
@@ -170,6 +176,7 @@ impl From<TrainOptions> for TrainConfig {
             leg_groups: o.leg_groups,
             legs_per_group: o.legs_per_group,
             canonical_yaw: o.canonical_yaw,
+            inputs: o.inputs,
             heading_weight: o.heading_weight,
             speed_weight: o.speed_weight,
             pipeline: PipelineConfig::default(),
@@ -283,6 +290,9 @@ pub fn run_blend(args: &BlendArgs) -> Result<(), CliError> {
 
 pub fn run_train(args: &TrainArgs) -> Result<(), CliError> {
     let mut config = TrainConfig::from(args.options.clone());
+    config.architecture = config
+        .architecture
+        .with_channels_in(config.inputs.channels());
     if let Architecture::Res2netCbam(c) = &config.architecture {
         config.architecture = Architecture::Res2netCbam(c.clone().with_cbam(args.cbam));
     }

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
+use inertial_odometry::nets::inputs::Inputs;
 use inertial_odometry::nets::weights::{self, Architecture, WeightsInfo};
 use inertial_odometry::nets::{Res2NetCbamConfig, RoninResNetConfig, inference_device};
 
@@ -19,6 +20,7 @@ fn save_random(arch: Architecture, path: &Path, seed: u64) {
         training: serde_json::Value::Null,
         velocity_error: None,
         canonical_yaw: false,
+        inputs: Inputs::Imu,
     };
     weights::save(&net, &info, path).unwrap();
 }
@@ -51,6 +53,7 @@ fn half_precision_weights_load_back_close_to_the_original() {
         training: serde_json::json!({"note": "random"}),
         velocity_error: None,
         canonical_yaw: false,
+        inputs: Inputs::Imu,
     };
     weights::save(&net, &info, &path).unwrap();
     // f16 storage: about half the f32 size (4.6 M parameters).
@@ -105,6 +108,7 @@ fn missing_or_mismatched_weights_are_clear_errors() {
         training: serde_json::Value::Null,
         velocity_error: None,
         canonical_yaw: false,
+        inputs: Inputs::Imu,
     };
     std::fs::write(
         weights::info_path(&forged),
@@ -665,31 +669,11 @@ fn eval_ranks_the_paper_networks_cbam_placements() {
 /// both yaw ensemble modes.
 #[test]
 fn pooled_streams_get_what_each_stream_gets_alone() {
-    use inertial_odometry::imu::ImuSample;
-    use inertial_odometry::nets::sgemm::Kernel;
     use inertial_odometry::nets::source::{Inference, NetworkSource, Runner, YawMode};
     use inertial_odometry::pipeline::{Estimate, Pipeline, PipelineConfig};
-    use inertial_odometry::sim::{Event, SimConfig, SimError, simulate};
     use inertial_odometry::sources::WeightsPaths;
     use inertial_odometry::velocity::VelocitySource;
-    let streams: Vec<Vec<ImuSample>> = (0..3)
-        .map(|seed| {
-            let config = SimConfig {
-                seed,
-                duration: 4.0,
-                ..SimConfig::default()
-            };
-            let mut out = Vec::new();
-            simulate::<SimError>(&config, |e| {
-                if let Event::Imu(m) = e {
-                    out.push(ImuSample::from(&m));
-                }
-                Ok(())
-            })
-            .unwrap();
-            out
-        })
-        .collect();
+    let streams: Vec<_> = (0..3).map(|seed| simulated(seed, 4.0)).collect();
     let config = PipelineConfig::default();
     let alone = |source: &NetworkSource| -> Vec<Vec<Estimate>> {
         streams
@@ -728,12 +712,7 @@ fn pooled_streams_get_what_each_stream_gets_alone() {
         }
         outs
     };
-    let mut runners: Vec<Runner> = [Kernel::Avx512, Kernel::Avx2, Kernel::Portable]
-        .into_iter()
-        .filter(|k| k.available())
-        .map(Runner::Engine)
-        .collect();
-    runners.push(Runner::Burn);
+    let runners = runners();
     let paths = WeightsPaths::default();
     for (name, file) in [
         ("ronin-resnet", &paths.ronin_resnet),
@@ -765,4 +744,113 @@ fn pooled_streams_get_what_each_stream_gets_alone() {
             }
         }
     }
+}
+
+/// A simulated walk's IMU stream, `duration` s.
+fn simulated(seed: u64, duration: f64) -> Vec<inertial_odometry::imu::ImuSample> {
+    use inertial_odometry::sim::{Event, SimConfig, SimError, simulate};
+    let config = SimConfig {
+        seed,
+        duration,
+        ..SimConfig::default()
+    };
+    let mut out = Vec::new();
+    simulate::<SimError>(&config, |e| {
+        if let Event::Imu(m) = e {
+            out.push((&m).into());
+        }
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+/// Every kernel path this CPU has, and burn's.
+fn runners() -> Vec<inertial_odometry::nets::source::Runner> {
+    use inertial_odometry::nets::sgemm::Kernel;
+    use inertial_odometry::nets::source::Runner;
+    let mut runners: Vec<Runner> = [Kernel::Avx512, Kernel::Avx2, Kernel::Portable]
+        .into_iter()
+        .filter(|k| k.available())
+        .map(Runner::Engine)
+        .collect();
+    runners.push(Runner::Burn);
+    runners
+}
+
+/// Shipped weights widened to the phone's axes (what `train --inputs imu-axes --init` starts
+/// from) compute the shipped function, whatever the axes hold, on every kernel path and burn's:
+/// a fine-tune starts exactly from the shipped weights, and the replay pipeline serves 15
+/// channels as it serves 6. Widening a network of more channels than asked is refused.
+#[test]
+fn weights_widened_to_the_phone_axes_start_from_the_shipped_function() {
+    use inertial_odometry::nets::source::{Inference, NetworkSource};
+    use inertial_odometry::pipeline::{Estimate, Pipeline, PipelineConfig};
+    use inertial_odometry::sources::WeightsPaths;
+    let dir = tempfile::tempdir().unwrap();
+    let paths = WeightsPaths::default();
+    let shipped = paths.resolve(&paths.ronin_resnet);
+    let info = weights::load_info(&shipped).unwrap();
+    let axes = info
+        .architecture
+        .with_channels_in(Inputs::ImuAxes.channels());
+    let device = inference_device();
+    let widened = weights::load_trainable(&shipped, &axes, &device).unwrap();
+    let path = dir.path().join("ronin-resnet.bpk");
+    let widened_info = WeightsInfo {
+        architecture: axes.clone(),
+        inputs: Inputs::ImuAxes,
+        ..info
+    };
+    weights::save(&widened, &widened_info, &path).unwrap();
+    let config = PipelineConfig::default();
+    let samples = simulated(5, 6.0);
+    let run = |file: &Path, inference: Inference| -> (Inputs, Vec<Estimate>) {
+        let source = NetworkSource::load(file, "ronin-resnet", inference).unwrap();
+        let inputs = source.info().inputs;
+        let mut p = Pipeline::new(&config, Box::new(source));
+        let mut out = Vec::new();
+        for s in &samples {
+            p.push(s, &mut out);
+        }
+        p.finish(&mut out);
+        (inputs, out)
+    };
+    for kernel in runners() {
+        let inference = Inference {
+            kernel,
+            ..Inference::default()
+        };
+        let (old, want) = run(&shipped, inference);
+        let (new, got) = run(&path, inference);
+        assert_eq!((old, new), (Inputs::Imu, Inputs::ImuAxes));
+        assert!(want.len() >= 100, "{}", want.len());
+        assert_eq!(want.len(), got.len());
+        for (a, b) in want.iter().zip(&got) {
+            let off = (a.velocity - b.velocity).norm();
+            assert!(off <= 1e-5, "{kernel}: {off} m/s");
+        }
+    }
+    let err = weights::load_trainable(&path, &info.architecture, &device)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("15 input channels, more than the 6"), "{err}");
+    // A description whose inputs do not match its tensors' channels is refused at load.
+    let forged = WeightsInfo {
+        inputs: Inputs::Imu,
+        ..widened_info
+    };
+    std::fs::write(
+        weights::info_path(&path),
+        serde_json::to_string(&forged).unwrap(),
+    )
+    .unwrap();
+    let err = NetworkSource::load(&path, "ronin-resnet", Inference::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("takes 15 input channels, but its inputs (imu) are 6"),
+        "{err}"
+    );
 }

@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
+use inertial_odometry::nets::inputs::Inputs;
 use inertial_odometry::nets::weights::{self, Architecture};
 use inertial_odometry::nets::{RoninResNetConfig, TrainDevice, inference_device};
 use inertial_odometry::pipeline::PipelineConfig;
@@ -70,6 +71,7 @@ fn config(root: &Path) -> TrainConfig {
         heading_weight: 1.0,
         speed_weight: 0.0,
         canonical_yaw: false,
+        inputs: Inputs::Imu,
     }
 }
 

@@ -42,6 +42,17 @@ impl ConvBn {
         }
     }
 
+    /// Takes `channels` inputs: the new ones, after the old, get zero weights, so the output is
+    /// the same as before whatever they hold.
+    pub fn widen_inputs(mut self, channels: usize) -> Self {
+        self.conv.weight = self.conv.weight.map(|w| {
+            let [out, old, kernel] = w.dims();
+            let zeros = Tensor::zeros([out, channels - old, kernel], &w.device());
+            Tensor::cat(vec![w, zeros], 1)
+        });
+        self
+    }
+
     /// The same function with the BatchNorm (running statistics) folded into the weights.
     pub fn fold(self) -> Self {
         let Some(bn) = self.bn else {

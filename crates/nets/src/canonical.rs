@@ -10,7 +10,7 @@
 
 use nalgebra::{UnitComplex, Vector2};
 
-/// The channels of a `[6, n]` channel-major window: gyro x, y, z, accelerometer x, y, z.
+/// The accelerometer's channels of a channel-major window ([`crate::inputs::Inputs`]).
 const AX: usize = 3;
 const AY: usize = 4;
 const AZ: usize = 5;
@@ -30,9 +30,10 @@ pub fn heading(x: &[f32], n: usize) -> UnitComplex<f64> {
     UnitComplex::new(d.y.atan2(d.x))
 }
 
-/// Turns the horizontal gyro and accelerometer channels of the window `x` by `turn`.
+/// Turns the horizontal channels of every vector of the window `x` (`n` samples) by `turn`.
 pub fn turn(x: &mut [f32], n: usize, turn: UnitComplex<f64>) {
-    for (cx, cy) in [(0, 1), (AX, AY)] {
+    for v in 0..x.len() / (3 * n) {
+        let (cx, cy) = (3 * v, 3 * v + 1);
         for t in 0..n {
             let v = turn * Vector2::new(x[cx * n + t] as f64, x[cy * n + t] as f64);
             x[cx * n + t] = v.x as f32;
@@ -69,6 +70,25 @@ mod tests {
             x[AZ * n + t] = (9.81 + 2.0 * phase) as f32;
         }
         x
+    }
+
+    /// A turn turns the phone's axes as it turns the gyro and accelerometer, and leaves every
+    /// vertical channel alone.
+    #[test]
+    fn a_turn_turns_every_vector_of_the_window() {
+        let n = 4;
+        let mut x: Vec<f32> = (0..15 * n).map(|i| (i % 7) as f32 - 3.0).collect();
+        let before = x.clone();
+        let q = UnitComplex::new(0.9);
+        turn(&mut x, n, q);
+        for v in 0..5 {
+            for t in 0..n {
+                let at = |x: &[f32], c: usize| x[(3 * v + c) * n + t] as f64;
+                let want = q * Vector2::new(at(&before, 0), at(&before, 1));
+                assert!((Vector2::new(at(&x, 0), at(&x, 1)) - want).norm() < 1e-5);
+                assert_eq!(at(&x, 2), at(&before, 2));
+            }
+        }
     }
 
     /// The heading follows the walking direction and turns with the window, so the

@@ -13,6 +13,7 @@ use std::path::Path;
 
 use nalgebra::{Rotation2, UnitQuaternion, Vector2, Vector3};
 
+use crate::inputs::Inputs;
 use inertial_odometry_core::align::{AlignedSample, yaw};
 use inertial_odometry_core::bag::{Bag, BagError, GROUND_TRUTH_MAX_GAP, Sample, Samples, Topics};
 use inertial_odometry_core::eval::{GroundTruth, GtPose};
@@ -175,8 +176,17 @@ impl Sequence {
             .collect()
     }
 
-    /// Writes the window's input, channel-major (`[6, window]`), as `augment` changes it.
-    pub fn write_input(&self, start: usize, window: usize, augment: &Augment, out: &mut Vec<f32>) {
+    /// Writes the window's input, channel-major (`[inputs.channels(), window]`), as `augment`
+    /// changes it. The phone's axes turn with the yaw, tilt and spin; the gain, bounce, clip and
+    /// stretch leave them be.
+    pub fn write_input(
+        &self,
+        start: usize,
+        window: usize,
+        augment: &Augment,
+        inputs: Inputs,
+        out: &mut Vec<f32>,
+    ) {
         let turn = augment.rotation();
         let span = augment.span(window);
         let pace = augment.pace(window);
@@ -185,39 +195,39 @@ impl Sequence {
             Some(floor) if f < 1.0 => f.max((floor / self.vertical_bounce(start, span)).min(1.0)),
             _ => f,
         });
-        let rotated: Vec<[f64; 6]> = (0..window)
-            .map(|k| {
-                let (p, slow) = self.sample_at(start, span, k as f64 * pace);
-                let accel = match bounce {
-                    Some(factor) => slow + (p.accel - slow) * factor,
-                    None => p.accel,
-                };
-                // The stretched walk: rates scale by the pace, accelerations beside gravity by its
-                // square.
-                let accel = match augment.span {
-                    Some(_) => {
-                        let gravity = Vector3::z() * GRAVITY;
-                        (accel - gravity) * (pace * pace) + gravity
-                    }
-                    None => accel,
-                };
-                let accel = accel * augment.gain.unwrap_or(1.0);
-                let accel = match augment.clip {
-                    Some(range) => {
-                        let body = p.orientation.inverse() * accel;
-                        p.orientation * body.map(|v| v.clamp(-range, range))
-                    }
-                    None => accel,
-                };
-                let (g, a) = (turn * (p.gyro * pace), turn * accel);
-                let spin = augment
-                    .spin
-                    .map_or(0.0, |s| s.rate((p.stamp_ns - t0) as f64 * 1e-9 / pace));
-                [g.x, g.y, g.z + spin, a.x, a.y, a.z]
-            })
-            .collect();
-        for ch in 0..6 {
-            out.extend(rotated.iter().map(|r| r[ch] as f32));
+        let from = out.len();
+        out.resize(from + inputs.channels() * window, 0.0);
+        let x = &mut out[from..];
+        for k in 0..window {
+            let (p, slow) = self.sample_at(start, span, k as f64 * pace);
+            let accel = match bounce {
+                Some(factor) => slow + (p.accel - slow) * factor,
+                None => p.accel,
+            };
+            // The stretched walk: rates scale by the pace, accelerations beside gravity by its
+            // square.
+            let accel = match augment.span {
+                Some(_) => {
+                    let gravity = Vector3::z() * GRAVITY;
+                    (accel - gravity) * (pace * pace) + gravity
+                }
+                None => accel,
+            };
+            let accel = accel * augment.gain.unwrap_or(1.0);
+            let accel = match augment.clip {
+                Some(range) => {
+                    let body = p.orientation.inverse() * accel;
+                    p.orientation * body.map(|v| v.clamp(-range, range))
+                }
+                None => accel,
+            };
+            let t = (p.stamp_ns - t0) as f64 * 1e-9 / pace;
+            let spin = augment.spin.map_or(0.0, |s| s.rate(t));
+            let spun = augment.spin.map_or(0.0, |s| s.angle(t));
+            let orientation =
+                turn * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), spun) * p.orientation;
+            let gyro = turn * (p.gyro * pace) + Vector3::z() * spin;
+            inputs.write(x, window, k, gyro, turn * accel, &orientation);
         }
     }
 
@@ -349,6 +359,12 @@ impl Spin {
     fn rate(&self, t: f64) -> f64 {
         self.amplitude * (std::f64::consts::TAU * self.hz * t + self.phase).sin()
     }
+
+    /// The angle turned by `t`, rad: the rate's integral from the window's start.
+    fn angle(&self, t: f64) -> f64 {
+        let w = std::f64::consts::TAU * self.hz;
+        self.amplitude / w * (self.phase.cos() - (w * t + self.phase).cos())
+    }
 }
 
 impl Augment {
@@ -373,6 +389,7 @@ impl Augment {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::TAU;
 
     /// A phone whose game frame is yawed 0.4 rad from the mocap frame, walking along mocap +x.
     fn sequence() -> Sequence {
@@ -471,11 +488,59 @@ mod tests {
             yaw: std::f64::consts::FRAC_PI_2,
             ..Augment::default()
         };
-        s.write_input(0, 200, &yaw, &mut x);
+        s.write_input(0, 200, &yaw, Inputs::Imu, &mut x);
         assert_eq!(x.len(), 1200);
         // Gyro (1, 0, 0) rotated 90 degrees is (0, 1, 0); accel (0, 1) becomes (-1, 0).
         assert!((x[0]).abs() < 1e-6 && (x[200] - 1.0).abs() < 1e-6);
         assert!((x[600] + 1.0).abs() < 1e-6 && (x[1000] - 9.8).abs() < 1e-5);
+    }
+
+    /// The phone's axes turn with the yaw and the spin, as the gyro and accelerometer do, and
+    /// keep their length whatever the gain and bounce do to the accelerometer.
+    #[test]
+    fn axes_turn_with_the_window() {
+        let s = stepping();
+        let axes = |augment: &Augment| {
+            let mut x = Vec::new();
+            s.write_input(0, 200, augment, Inputs::ImuAxes, &mut x);
+            assert_eq!(x.len(), 15 * 200);
+            x
+        };
+        let plain = axes(&Augment::default());
+        // The fixture's phone lies flat, yawed 0.1 rad: its x axis points at 0.1 rad.
+        let x_axis = |x: &[f32], k: usize| Vector2::new(x[6 * 200 + k], x[7 * 200 + k]);
+        assert!((x_axis(&plain, 0) - Vector2::new(0.1f32.cos(), 0.1f32.sin())).norm() < 1e-6);
+        assert!((plain[14 * 200] - 1.0).abs() < 1e-6);
+        let turned = axes(&Augment {
+            yaw: 0.5,
+            ..Augment::default()
+        });
+        let heading = |v: Vector2<f32>| v.y.atan2(v.x);
+        assert!((heading(x_axis(&turned, 0)) - 0.6).abs() < 1e-6);
+        // 3 sin(TAU 2 t + 0.5) rad/s about the vertical has turned the phone by its integral.
+        let spin = Spin {
+            amplitude: 3.0,
+            hz: 2.0,
+            phase: 0.5,
+        };
+        let spun = axes(&Augment {
+            spin: Some(spin),
+            ..Augment::default()
+        });
+        for k in [0, 40, 130] {
+            let steps = 10 * k;
+            let turned: f64 = (0..steps)
+                .map(|i| spin.rate((i as f64 + 0.5) * 5e-4) * 5e-4)
+                .sum();
+            let d = (heading(x_axis(&spun, k)) as f64 - 0.1 - turned).rem_euclid(TAU);
+            assert!(d.min(TAU - d) < 1e-5, "sample {k}");
+        }
+        let gentle = axes(&Augment {
+            bounce: Some(0.3),
+            gain: Some(0.9),
+            ..Augment::default()
+        });
+        assert_eq!(gentle[6 * 200..], plain[6 * 200..]);
     }
 
     #[test]
@@ -487,7 +552,7 @@ mod tests {
             tilt: Vector2::new(0.1, 0.0),
             ..Augment::default()
         };
-        s.write_input(0, 200, &tilt, &mut x);
+        s.write_input(0, 200, &tilt, Inputs::Imu, &mut x);
         let (sin, cos) = 0.1f64.sin_cos();
         assert!(
             (x[800] as f64 - (cos - 9.8 * sin)).abs() < 1e-5,
@@ -502,7 +567,7 @@ mod tests {
             clip: Some(5.0),
             ..Augment::default()
         };
-        s.write_input(0, 200, &clip, &mut x);
+        s.write_input(0, 200, &clip, Inputs::Imu, &mut x);
         assert!((x[1000] - 5.0).abs() < 1e-5, "{}", x[1000]);
         assert!((x[800] - 1.0).abs() < 1e-6);
     }
@@ -511,7 +576,7 @@ mod tests {
     fn spin_turns_the_vertical_gyro_only() {
         let s = sequence();
         let (mut plain, mut spun) = (Vec::new(), Vec::new());
-        s.write_input(0, 200, &Augment::default(), &mut plain);
+        s.write_input(0, 200, &Augment::default(), Inputs::Imu, &mut plain);
         let spin = Augment {
             spin: Some(Spin {
                 amplitude: 3.0,
@@ -520,7 +585,7 @@ mod tests {
             }),
             ..Augment::default()
         };
-        s.write_input(0, 200, &spin, &mut spun);
+        s.write_input(0, 200, &spin, Inputs::Imu, &mut spun);
         // Sample 40 is 0.2 s into the window (5 ms apart): 3 sin(0.8 pi + 0.5) on gyro z.
         let expected = 3.0 * (0.8 * std::f64::consts::PI + 0.5).sin();
         assert!(((spun[400 + 40] - plain[400 + 40]) as f64 - expected).abs() < 1e-5);
@@ -546,12 +611,12 @@ mod tests {
     fn bounce_scales_the_steps_only() {
         let s = stepping();
         let (mut plain, mut gentle) = (Vec::new(), Vec::new());
-        s.write_input(100, 200, &Augment::default(), &mut plain);
+        s.write_input(100, 200, &Augment::default(), Inputs::Imu, &mut plain);
         let bounce = Augment {
             bounce: Some(0.3),
             ..Augment::default()
         };
-        s.write_input(100, 200, &bounce, &mut gentle);
+        s.write_input(100, 200, &bounce, Inputs::Imu, &mut gentle);
         for k in 0..200 {
             let slow = s.slow[100 + k].z;
             let expected = slow + (plain[1000 + k] as f64 - slow) * 0.3;
@@ -572,7 +637,7 @@ mod tests {
         let s = stepping();
         let bounce_rms = |augment: &Augment| {
             let mut x = Vec::new();
-            s.write_input(100, 200, augment, &mut x);
+            s.write_input(100, 200, augment, Inputs::Imu, &mut x);
             let sq: f64 = (0..200)
                 .map(|k| (x[1000 + k] as f64 - s.slow[100 + k].z).powi(2))
                 .sum();
@@ -595,12 +660,12 @@ mod tests {
     fn gain_scales_the_whole_accelerometer_only() {
         let s = sequence();
         let (mut plain, mut scaled) = (Vec::new(), Vec::new());
-        s.write_input(0, 200, &Augment::default(), &mut plain);
+        s.write_input(0, 200, &Augment::default(), Inputs::Imu, &mut plain);
         let gain = Augment {
             gain: Some(0.9),
             ..Augment::default()
         };
-        s.write_input(0, 200, &gain, &mut scaled);
+        s.write_input(0, 200, &gain, Inputs::Imu, &mut scaled);
         assert_eq!(scaled[..600], plain[..600]);
         for (a, b) in plain[600..].iter().zip(&scaled[600..]) {
             assert!((b - a * 0.9).abs() < 1e-5, "{a} {b}");
@@ -622,7 +687,7 @@ mod tests {
         };
         assert_eq!(faster.pace(201), 1.5);
         let mut x = Vec::new();
-        s.write_input(0, 201, &faster, &mut x);
+        s.write_input(0, 201, &faster, Inputs::Imu, &mut x);
         let at = |ch: usize, k: usize| x[ch * 201 + k] as f64;
         // Window sample 3 is recording sample 4.5 (interpolated); rates scale by 1.5 ...
         assert!((at(1, 3) - 4.5 * 1.5).abs() < 1e-5, "{}", at(1, 3));
@@ -633,7 +698,7 @@ mod tests {
         assert!((at(1, 200) - 300.0 * 1.5).abs() < 1e-3);
         // Unstretched, the input is the recording's own samples.
         x.clear();
-        s.write_input(7, 200, &Augment::default(), &mut x);
+        s.write_input(7, 200, &Augment::default(), Inputs::Imu, &mut x);
         assert_eq!(
             x[200..400],
             (7..207).map(|i| i as f32).collect::<Vec<_>>()[..]

@@ -8,6 +8,7 @@ pub mod canonical;
 pub mod cbam;
 pub mod dataset;
 pub mod engine;
+pub mod inputs;
 pub mod ionet;
 pub mod lstm;
 pub mod res2net;
@@ -88,7 +89,7 @@ pub enum VelocityNet {
 }
 
 impl VelocityNet {
-    /// `[batch, 6, window]` -> `[batch, 2]`.
+    /// `[batch, channels, window]` -> `[batch, 2]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
         match self {
             VelocityNet::RoninResNet(m) => m.forward(x),
@@ -113,6 +114,25 @@ impl VelocityNet {
         match self {
             VelocityNet::IoNet(_) => ionet::velocity(regressed),
             _ => regressed,
+        }
+    }
+
+    /// The same function of more input channels, which it ignores at first (zero weights): a
+    /// fine-tune from it starts where these weights are. For the networks with a convolution
+    /// stem.
+    pub fn widen_inputs(self, channels: usize) -> Result<Self, String> {
+        match self {
+            VelocityNet::RoninResNet(mut m) => {
+                m.stem = m.stem.widen_inputs(channels);
+                Ok(VelocityNet::RoninResNet(m))
+            }
+            VelocityNet::Res2NetCbam(mut m) => {
+                m.stem = m.stem.widen_inputs(channels);
+                Ok(VelocityNet::Res2NetCbam(m))
+            }
+            VelocityNet::RoninLstm(_) | VelocityNet::RoninTcn(_) | VelocityNet::IoNet(_) => {
+                Err("only ronin-resnet and res2net-cbam weights widen to more inputs".into())
+            }
         }
     }
 

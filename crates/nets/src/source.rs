@@ -153,18 +153,15 @@ impl VelocitySource for NetworkSource {
             YawMode::Cycle => 1,
             YawMode::Each => network.turns.len(),
         };
-        let mut x = Act::zeros(6, windows.len() * r, n);
-        let (mut window_in, mut one) = (vec![0.0f32; 6 * n], vec![0.0f32; 6 * n]);
+        let inputs = network.info.inputs;
+        let channels = inputs.channels();
+        let mut x = Act::zeros(channels, windows.len() * r, n);
+        let (mut window_in, mut one) = (vec![0.0f32; channels * n], vec![0.0f32; channels * n]);
         // What turns each pass's output back into the window's frame.
         let mut backs = Vec::with_capacity(windows.len() * r);
         for (w, window) in windows.iter().enumerate() {
             for (t, s) in window.samples.iter().enumerate() {
-                let c = [
-                    s.gyro.x, s.gyro.y, s.gyro.z, s.accel.x, s.accel.y, s.accel.z,
-                ];
-                for (ch, v) in c.iter().enumerate() {
-                    window_in[ch * n + t] = *v as f32;
-                }
+                inputs.write(&mut window_in, n, t, s.gyro, s.accel, &s.orientation);
             }
             let heading = if network.info.canonical_yaw {
                 canonical::canonicalise(&mut window_in, n)

@@ -9,6 +9,7 @@ use burn::store::{DTypePolicy, ModuleRecord};
 use burn::tensor::DType;
 use serde::{Deserialize, Serialize};
 
+use super::inputs::Inputs;
 use super::{
     IoNetConfig, Res2NetCbamConfig, RoninLstmConfig, RoninResNetConfig, RoninTcnConfig, VelocityNet,
 };
@@ -53,6 +54,36 @@ impl Architecture {
             }
             Architecture::RoninTcn(c) => Some(Architecture::RoninTcn(c.clone().with_dropout(p))),
             Architecture::RoninLstm(_) | Architecture::Ionet(_) => None,
+        }
+    }
+
+    /// Input channels a sample: [`Inputs::channels`] of the inputs the weights take.
+    pub fn channels_in(&self) -> usize {
+        match self {
+            Architecture::RoninResnet(c) => c.channels_in,
+            Architecture::Res2netCbam(c) => c.channels_in,
+            Architecture::RoninLstm(c) => c.channels_in,
+            Architecture::RoninTcn(c) => c.channels_in,
+            Architecture::Ionet(c) => c.channels_in,
+        }
+    }
+
+    /// The same network taking `channels` input channels.
+    pub fn with_channels_in(&self, channels: usize) -> Architecture {
+        match self {
+            Architecture::RoninResnet(c) => {
+                Architecture::RoninResnet(c.clone().with_channels_in(channels))
+            }
+            Architecture::Res2netCbam(c) => {
+                Architecture::Res2netCbam(c.clone().with_channels_in(channels))
+            }
+            Architecture::RoninLstm(c) => {
+                Architecture::RoninLstm(c.clone().with_channels_in(channels))
+            }
+            Architecture::RoninTcn(c) => {
+                Architecture::RoninTcn(c.clone().with_channels_in(channels))
+            }
+            Architecture::Ionet(c) => Architecture::Ionet(c.clone().with_channels_in(channels)),
         }
     }
 
@@ -114,6 +145,9 @@ pub struct WeightsInfo {
     /// so, in one pass, never through the yaw ensemble.
     #[serde(default)]
     pub canonical_yaw: bool,
+    /// What the network reads of each sample (weights from before it read the IMU alone).
+    #[serde(default)]
+    pub inputs: Inputs,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -185,6 +219,17 @@ pub fn load_info(path: &Path) -> Result<WeightsInfo, WeightsError> {
 /// The record of weights for the `expected` network (by name).
 fn info_of(path: &Path, expected: &str) -> Result<WeightsInfo, WeightsError> {
     let info = load_info(path)?;
+    let channels = info.architecture.channels_in();
+    if channels != info.inputs.channels() {
+        return Err(invalid(
+            path,
+            format!(
+                "the network takes {channels} input channels, but its inputs ({}) are {}",
+                info.inputs,
+                info.inputs.channels()
+            ),
+        ));
+    }
     if info.architecture.name() != expected {
         return Err(WeightsError::WrongNetwork {
             path: path.to_path_buf(),
@@ -228,14 +273,26 @@ fn build(
 /// Loads weights of `architecture` (its dropout may differ) for training on from them
 /// (fine-tuning): loaded and cast on the inference device, moved to `device` (before autodiff: a
 /// move on the autodiff device would be a tracked operation, the parameters no longer leaves),
-/// then tracked.
+/// then tracked. Weights of fewer input channels are widened with zero weights for the rest
+/// ([`VelocityNet::widen_inputs`]): the fine-tune starts from exactly their function.
 pub fn load_trainable(
     path: &Path,
     architecture: &Architecture,
     device: &Device,
 ) -> Result<VelocityNet, WeightsError> {
     let info = info_of(path, architecture.name())?;
-    if !info.architecture.same_tensors(architecture) {
+    let (stored, wanted) = (info.architecture.channels_in(), architecture.channels_in());
+    if stored > wanted {
+        return Err(invalid(
+            path,
+            format!("the weights take {stored} input channels, more than the {wanted} asked for"),
+        ));
+    }
+    if !info
+        .architecture
+        .with_channels_in(wanted)
+        .same_tensors(architecture)
+    {
         return Err(invalid(
             path,
             format!(
@@ -245,7 +302,16 @@ pub fn load_trainable(
         ));
     }
     // Built as this run's architecture: its dropout, where it differs from the file's.
-    let net = build(path, architecture, &super::inference_device())?;
+    let net = build(
+        path,
+        &architecture.with_channels_in(stored),
+        &super::inference_device(),
+    )?;
+    let net = if stored < wanted {
+        net.widen_inputs(wanted).map_err(|e| invalid(path, e))?
+    } else {
+        net
+    };
     let net = if *device == super::inference_device() {
         net
     } else {
@@ -316,6 +382,17 @@ pub fn interpolate(
             ),
         ));
     }
+    if info_a.inputs != info_b.inputs {
+        return Err(invalid(
+            b,
+            format!(
+                "takes the inputs {}, unlike {} ({})",
+                info_b.inputs,
+                a_path.display(),
+                info_a.inputs
+            ),
+        ));
+    }
     if info_a.canonical_yaw != info_b.canonical_yaw {
         return Err(invalid(
             b,
@@ -351,6 +428,7 @@ pub fn interpolate(
     let info = WeightsInfo {
         architecture: info_a.architecture,
         canonical_yaw: info_a.canonical_yaw,
+        inputs: info_a.inputs,
         training: serde_json::json!({
             "interpolated": {
                 "from": a_path,
@@ -392,6 +470,7 @@ mod tests {
             training: serde_json::json!({ "seed": seed }),
             velocity_error: None,
             canonical_yaw: false,
+            inputs: Inputs::Imu,
         };
         let path = dir.join(name);
         save(&net, &info, &path).unwrap();

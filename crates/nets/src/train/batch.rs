@@ -7,59 +7,70 @@ use super::TrainConfig;
 use super::draw::{Draw, LegGroup, window_augment};
 use crate::canonical;
 use crate::dataset::{Augment, Leg, Sequence};
-use inertial_odometry_core::pipeline::PipelineConfig;
+use crate::inputs::Inputs;
 use inertial_odometry_core::rng::Rng;
 
-/// Writes a window's input as `augment` changes it, turned onto its canonical heading when
-/// `canonical`; returns the heading that turns the network's output back (identity otherwise).
-pub(super) fn write_window(
-    s: &Sequence,
-    start: usize,
-    window: usize,
-    augment: &Augment,
-    canonical: bool,
-    out: &mut Vec<f32>,
-) -> UnitComplex<f64> {
-    let from = out.len();
-    s.write_input(start, window, augment, out);
-    if canonical {
-        canonical::canonicalise(&mut out[from..], window)
-    } else {
-        UnitComplex::identity()
+/// How a network takes its windows: which inputs, and whether turned onto their canonical
+/// heading, as its weights file records.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Layout {
+    pub(super) inputs: Inputs,
+    pub(super) canonical: bool,
+}
+
+impl Layout {
+    pub(super) fn of(config: &TrainConfig) -> Self {
+        Layout {
+            inputs: config.inputs,
+            canonical: config.canonical_yaw,
+        }
+    }
+
+    /// Writes a window's input as `augment` changes it; returns the heading that turns the
+    /// network's output back (identity unless canonical).
+    pub(super) fn write(
+        self,
+        s: &Sequence,
+        start: usize,
+        window: usize,
+        augment: &Augment,
+        out: &mut Vec<f32>,
+    ) -> UnitComplex<f64> {
+        let from = out.len();
+        s.write_input(start, window, augment, self.inputs, out);
+        if self.canonical {
+            canonical::canonicalise(&mut out[from..], window)
+        } else {
+            UnitComplex::identity()
+        }
     }
 }
 
-/// Windows as `[batch, 6, window]` inputs and `[batch, 2]` targets.
+/// Windows as `[batch, channels, window]` inputs and `[batch, 2]` targets.
 pub(super) fn batch_tensors(
     sequences: &[Sequence],
     draws: &[Draw],
-    config: &PipelineConfig,
-    canonical: bool,
+    config: &TrainConfig,
     device: &Device,
 ) -> (Tensor<3>, Tensor<2>) {
-    let period = config.period_ns();
-    let mut x = Vec::with_capacity(draws.len() * 6 * config.window);
+    let (layout, window) = (Layout::of(config), config.pipeline.window);
+    let period = config.pipeline.period_ns();
+    let channels = config.inputs.channels();
+    let mut x = Vec::with_capacity(draws.len() * channels * window);
     let mut y = Vec::with_capacity(draws.len() * 2);
     for d in draws {
         let s = &sequences[d.window.sequence];
-        let heading = write_window(
-            s,
-            d.window.start,
-            config.window,
-            &d.augment,
-            canonical,
-            &mut x,
-        );
+        let heading = layout.write(s, d.window.start, window, &d.augment, &mut x);
         let t = s
-            .target(d.window.start, d.augment.span(config.window), period)
+            .target(d.window.start, d.augment.span(window), period)
             .unwrap_or_default()
-            * d.augment.pace(config.window);
+            * d.augment.pace(window);
         let t = heading.inverse() * (nalgebra::Rotation2::new(d.augment.yaw) * t);
         y.extend([t.x as f32, t.y as f32]);
     }
     let n = draws.len();
     (
-        Tensor::from_data(TensorData::new(x, [n, 6, config.window]), device),
+        Tensor::from_data(TensorData::new(x, [n, channels, window]), device),
         Tensor::from_data(TensorData::new(y, [n, 2]), device),
     )
 }
@@ -98,7 +109,8 @@ pub(super) fn leg_tensors(
         })
         .collect();
     let windows: usize = legs.iter().map(|(_, _, l)| l.starts.len()).sum();
-    let mut x = Vec::with_capacity(windows * 6 * window);
+    let (layout, channels) = (Layout::of(config), config.inputs.channels());
+    let mut x = Vec::with_capacity(windows * channels * window);
     let mut tiling = vec![0f32; legs.len() * windows];
     let mut grouping = vec![0f32; groups.len() * legs.len()];
     let (mut truth, mut perp, mut sq) = (Vec::new(), Vec::new(), Vec::new());
@@ -111,7 +123,7 @@ pub(super) fn leg_tensors(
                 ..window_augment(config, rng)
             };
             let s = &sequences[g.sequence];
-            let h = write_window(s, start, window, &augment, config.canonical_yaw, &mut x);
+            let h = layout.write(s, start, window, &augment, &mut x);
             headings.extend([h.cos_angle() as f32, h.sin_angle() as f32]);
             tiling[l * windows + w] = leg.dt() as f32;
             w += 1;
@@ -125,7 +137,7 @@ pub(super) fn leg_tensors(
     }
     let n = legs.len();
     LegBatch {
-        x: Tensor::from_data(TensorData::new(x, [windows, 6, window]), device),
+        x: Tensor::from_data(TensorData::new(x, [windows, channels, window]), device),
         headings: Tensor::from_data(TensorData::new(headings, [windows, 2]), device),
         tiling: Tensor::from_data(TensorData::new(tiling, [n, windows]), device),
         truth: Tensor::from_data(TensorData::new(truth, [n, 2]), device),

@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use super::batch::Layout;
 use super::validate::validate;
 use super::{TrainError, load_validation};
 use crate::weights;
@@ -43,7 +44,10 @@ pub fn blend(
         &windows,
         &pipeline,
         validation.leg_weight,
-        info.canonical_yaw,
+        Layout {
+            inputs: info.inputs,
+            canonical: info.canonical_yaw,
+        },
     );
     if v.error.windows == 0 {
         return Err(TrainError::Config(

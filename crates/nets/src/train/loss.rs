@@ -96,13 +96,7 @@ pub(super) fn batch_loss(
     (epoch, batch): (usize, usize),
     device: &Device,
 ) -> Tensor<1> {
-    let (x, y) = batch_tensors(
-        sequences,
-        chunk,
-        &config.pipeline,
-        config.canonical_yaw,
-        device,
-    );
+    let (x, y) = batch_tensors(sequences, chunk, config, device);
     if groups.is_empty() {
         return dense_loss(net, net.regress(x), y, config);
     }

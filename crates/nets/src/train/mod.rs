@@ -19,6 +19,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Sequence, WindowRef};
+use crate::inputs::Inputs;
 use crate::weights::{self, Architecture, WeightsError, WeightsInfo};
 use crate::{TrainDevice, VelocityNet};
 use inertial_odometry_core::bag::{BagError, Topics, find_bags};
@@ -34,6 +35,7 @@ mod validate;
 
 pub use blend::{BlendValidation, blend};
 
+use batch::Layout;
 use checkpoint::{Files, checkpoint_error, load_net, save_checkpoint};
 use draw::{draw_epoch, draw_leg_groups};
 use loss::batch_loss;
@@ -109,6 +111,9 @@ pub struct TrainConfig {
     /// Windows turned onto their canonical heading (`nets::canonical`), as the weights then run.
     #[serde(default)]
     pub canonical_yaw: bool,
+    /// What the network reads of each sample; the architecture's `channels_in` matches it.
+    #[serde(default)]
+    pub inputs: Inputs,
     /// IONet's heading term's weight in its [`crate::ionet::polar_loss`].
     #[serde(default = "default_heading_weight")]
     pub heading_weight: f64,
@@ -372,7 +377,7 @@ pub fn train(
             &data.val_windows,
             &config.pipeline,
             config.leg_weight,
-            config.canonical_yaw,
+            Layout::of(config),
         );
         run.state.seconds += started.elapsed().as_secs_f64();
         run.finish_epoch(&v, config, &files, log)?;
@@ -585,6 +590,7 @@ impl Run {
             }),
             velocity_error: Some(v.error),
             canonical_yaw: config.canonical_yaw,
+            inputs: config.inputs,
         };
         if config.keep_epochs {
             weights::save(&self.net, &info, &files.epoch(state.epoch + 1))?;

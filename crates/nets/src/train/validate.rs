@@ -5,7 +5,7 @@ use burn::prelude::*;
 use nalgebra::Vector2;
 
 use super::WaypointValidation;
-use super::batch::write_window;
+use super::batch::Layout;
 use super::loss::leg_loss_of;
 use crate::dataset::{Augment, Sequence};
 use crate::engine::{Act, FastNet};
@@ -23,22 +23,23 @@ pub(super) fn predict(
     sequences: &[Sequence],
     windows: &[Vec<usize>],
     config: &PipelineConfig,
-    canonical: bool,
+    layout: Layout,
 ) -> Vec<Vec<Vector2<f64>>> {
     const BATCH: usize = 256;
     let n = config.window;
-    let mut one = Vec::with_capacity(6 * n);
+    let channels = layout.inputs.channels();
+    let mut one = Vec::with_capacity(channels * n);
     sequences
         .iter()
         .zip(windows)
         .map(|(s, starts)| {
             let mut out = Vec::with_capacity(starts.len());
             for chunk in starts.chunks(BATCH) {
-                let mut x = Act::zeros(6, chunk.len(), n);
+                let mut x = Act::zeros(channels, chunk.len(), n);
                 let mut headings = Vec::with_capacity(chunk.len());
                 for (w, &start) in chunk.iter().enumerate() {
                     one.clear();
-                    let h = write_window(s, start, n, &Augment::default(), canonical, &mut one);
+                    let h = layout.write(s, start, n, &Augment::default(), &mut one);
                     headings.push(h);
                     x.set_window(w, &one);
                 }
@@ -74,16 +75,16 @@ pub(super) fn validate(
     windows: &[Vec<usize>],
     pipeline: &PipelineConfig,
     leg_weight: f64,
-    canonical: bool,
+    layout: Layout,
 ) -> Validation {
     let net = net.valid().to_device(&inference_device()).fold();
     let net = FastNet::new(&net, Options::default());
-    let predictions = predict(&net, sequences, windows, pipeline, canonical);
+    let predictions = predict(&net, sequences, windows, pipeline, layout);
     let leg_windows: Vec<Vec<usize>> = sequences
         .iter()
         .map(|s| s.legs.iter().flat_map(|l| l.starts.clone()).collect())
         .collect();
-    let leg_predictions = predict(&net, sequences, &leg_windows, pipeline, canonical);
+    let leg_predictions = predict(&net, sequences, &leg_windows, pipeline, layout);
     let mut rows = Vec::new();
     let (mut target_sq, mut target_windows) = (0.0, 0usize);
     let mut walking = Walking::default();
