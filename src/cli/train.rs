@@ -122,9 +122,10 @@ pub struct TrainOptions {
     /// a network exactly equivariant to yaw in one pass. The weights record it and always run so.
     #[arg(long)]
     canonical_yaw: bool,
-    /// What the network reads of each sample: imu (gyro and accelerometer, 6 channels) or
-    /// imu-axes (also the phone's x, y, z axes in the same frame, 15 channels: where it points).
-    /// --init weights of imu inputs widen to imu-axes, the new channels' weights zero.
+    /// What the network reads of each sample: imu (gyro and accelerometer, 6 channels),
+    /// imu-axes (also the phone's x, y, z axes in the same frame, 15 channels: where it points)
+    /// or imu-axes-rhythm (also the window's cadence and periodicity, 17 channels). --init
+    /// weights of fewer inputs widen to more, the new channels' weights zero.
     #[arg(long, default_value_t = Inputs::Imu)]
     inputs: Inputs,
     /// IONet's balancing weight: its loss is the squared speed error plus this times the

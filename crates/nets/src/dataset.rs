@@ -229,6 +229,7 @@ impl Sequence {
             let gyro = turn * (p.gyro * pace) + Vector3::z() * spin;
             inputs.write(x, window, k, gyro, turn * accel, &orientation);
         }
+        inputs.finish(x, window);
     }
 
     /// The RMS of the dynamic vertical acceleration over `span` samples from `start`, m/s^2.

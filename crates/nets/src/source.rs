@@ -163,6 +163,7 @@ impl VelocitySource for NetworkSource {
             for (t, s) in window.samples.iter().enumerate() {
                 inputs.write(&mut window_in, n, t, s.gyro, s.accel, &s.orientation);
             }
+            inputs.finish(&mut window_in, n);
             let heading = if network.info.canonical_yaw {
                 canonical::canonicalise(&mut window_in, n)
             } else {
