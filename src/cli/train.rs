@@ -92,6 +92,12 @@ pub struct TrainOptions {
     /// accel-gain=G` replays it; 0: the paper's recipe.
     #[arg(long, default_value = "0", value_parser = share)]
     augment_gain: f64,
+    /// Turn the phone's axes inputs (--inputs imu-axes...) by up to this many degrees (0-180)
+    /// about a random axis of the phone, the IMU channels not: another grip of the same motion,
+    /// so the network learns roughly where a phone points and not how the training phones were
+    /// held; 0: none.
+    #[arg(long, default_value = "0", value_parser = degrees_to_180)]
+    augment_grip: f64,
     /// Leave out of training and validation every bag whose name holds this (repeatable, e.g.
     /// Nexus5 or _AR): a phone or carry mode held out, to score on after.
     #[arg(long, value_name = "PATTERN")]
@@ -169,6 +175,7 @@ impl From<TrainOptions> for TrainConfig {
             augment_bounce: o.augment_bounce,
             augment_bounce_floor: o.augment_bounce_floor,
             augment_gain: o.augment_gain,
+            augment_grip: o.augment_grip,
             exclude: o.exclude,
             keep_epochs: o.keep_epochs,
             waypoint_train_dir: o.waypoint_train_dir,
@@ -218,6 +225,10 @@ fn number_in(s: &str, range: std::ops::RangeInclusive<f64>, what: &str) -> Resul
 
 fn degrees_to_45(s: &str) -> Result<f64, String> {
     number_in(s, 0.0..=45.0, "degrees").map(f64::to_radians)
+}
+
+fn degrees_to_180(s: &str) -> Result<f64, String> {
+    number_in(s, 0.0..=180.0, "degrees").map(f64::to_radians)
 }
 
 fn share(s: &str) -> Result<f64, String> {

@@ -61,6 +61,7 @@ fn config(root: &Path) -> TrainConfig {
         }),
         augment_bounce_floor: Some(0.8),
         augment_gain: 0.1,
+        augment_grip: 0.0,
         exclude: Vec::new(),
         keep_epochs: true,
         waypoint_train_dir: None,

@@ -177,8 +177,8 @@ impl Sequence {
     }
 
     /// Writes the window's input, channel-major (`[inputs.channels(), window]`), as `augment`
-    /// changes it. The phone's axes turn with the yaw, tilt and spin; the gain, bounce, clip and
-    /// stretch leave them be.
+    /// changes it. The phone's axes turn with the yaw, tilt, spin and grip; the gain, bounce,
+    /// clip and stretch leave them be.
     pub fn write_input(
         &self,
         start: usize,
@@ -188,6 +188,7 @@ impl Sequence {
         out: &mut Vec<f32>,
     ) {
         let turn = augment.rotation();
+        let grip = UnitQuaternion::from_scaled_axis(augment.grip);
         let span = augment.span(window);
         let pace = augment.pace(window);
         let t0 = self.samples[start].stamp_ns;
@@ -224,8 +225,10 @@ impl Sequence {
             let t = (p.stamp_ns - t0) as f64 * 1e-9 / pace;
             let spin = augment.spin.map_or(0.0, |s| s.rate(t));
             let spun = augment.spin.map_or(0.0, |s| s.angle(t));
-            let orientation =
-                turn * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), spun) * p.orientation;
+            let orientation = turn
+                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), spun)
+                * p.orientation
+                * grip;
             let gyro = turn * (p.gyro * pace) + Vector3::z() * spin;
             inputs.write(x, window, k, gyro, turn * accel, &orientation);
         }
@@ -346,6 +349,10 @@ pub struct Augment {
     /// saturates what its gain gives): a phone's uncalibrated scale, as `eval --perturb
     /// accel-gain=G` replays it.
     pub gain: Option<f64>,
+    /// The phone's axes turned in its own frame by this rotation (axis angle, body frame), the
+    /// IMU channels not: another grip of the same motion, so the axes inputs tell roughly
+    /// where a phone points and not how the training phones were held.
+    pub grip: Vector3<f64>,
 }
 
 /// A rotation rate about the vertical, `amplitude * sin(TAU * hz * t + phase)`, rad/s.
@@ -542,6 +549,18 @@ mod tests {
             ..Augment::default()
         });
         assert_eq!(gentle[6 * 200..], plain[6 * 200..]);
+        // A grip a quarter turn about the phone's own z: its x axis points where y did, and the
+        // IMU channels are as they were.
+        let gripped = axes(&Augment {
+            grip: Vector3::z() * std::f64::consts::FRAC_PI_2,
+            ..Augment::default()
+        });
+        assert_eq!(gripped[..6 * 200], plain[..6 * 200]);
+        for k in [0, 99] {
+            assert!((gripped[6 * 200 + k] - plain[9 * 200 + k]).abs() < 1e-6);
+            assert!((gripped[7 * 200 + k] - plain[10 * 200 + k]).abs() < 1e-6);
+            assert!((gripped[14 * 200 + k] - plain[14 * 200 + k]).abs() < 1e-6);
+        }
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! What an epoch trains on: random windows, jittered and augmented, and groups of consecutive
 //! waypoint legs, all derived from the seed, the epoch and the batch.
 
-use nalgebra::Vector2;
+use nalgebra::{Vector2, Vector3};
 
 use super::TrainConfig;
 use crate::dataset::{Augment, Sequence, Spin, WindowRef};
@@ -110,7 +110,7 @@ pub(super) fn draw_epoch(
         .collect()
 }
 
-/// A window's tilt, clipping, spin, bounce and gain, as asked for (no yaw, no stretch).
+/// A window's tilt, clipping, spin, bounce, gain and grip, as asked for (no yaw, no stretch).
 pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
     let tilt = if config.augment_tilt > 0.0 {
         let axis = rng.unit() * std::f64::consts::TAU;
@@ -133,6 +133,14 @@ pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
         let most = (1.0 + config.augment_gain).ln();
         rng.uniform(-most, most).exp()
     });
+    let grip = if config.augment_grip > 0.0 {
+        let z = rng.uniform(-1.0, 1.0);
+        let phi = rng.unit() * std::f64::consts::TAU;
+        let r = (1.0 - z * z).sqrt();
+        Vector3::new(r * phi.cos(), r * phi.sin(), z) * (rng.unit() * config.augment_grip)
+    } else {
+        Vector3::zeros()
+    };
     Augment {
         tilt,
         clip,
@@ -140,6 +148,7 @@ pub(super) fn window_augment(config: &TrainConfig, rng: &mut Rng) -> Augment {
         bounce,
         bounce_floor: config.augment_bounce_floor,
         gain,
+        grip,
         ..Augment::default()
     }
 }

@@ -89,6 +89,10 @@ pub struct TrainConfig {
     /// log-uniformly ([`crate::dataset::Augment::gain`]); 0 in the paper's recipe.
     #[serde(default)]
     pub augment_gain: f64,
+    /// The phone's axes inputs turned in the phone's frame by up to this angle about a random
+    /// axis, rad ([`crate::dataset::Augment::grip`]); 0 in the paper's recipe.
+    #[serde(default)]
+    pub augment_grip: f64,
     /// Bags whose name holds any of these left out of training and validation: a phone or a
     /// carry mode held out, to score on it after.
     #[serde(default)]
