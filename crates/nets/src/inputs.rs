@@ -98,17 +98,18 @@ impl Inputs {
         accel: Vector3<f64>,
         orientation: &UnitQuaternion<f64>,
     ) {
-        let axes = orientation.to_rotation_matrix();
-        let vectors = [
-            gyro,
-            accel,
-            axes.matrix().column(0).into_owned(),
-            axes.matrix().column(1).into_owned(),
-            axes.matrix().column(2).into_owned(),
-        ];
-        for (v, vector) in vectors.iter().take(self.vectors()).enumerate() {
+        let mut put = |v: usize, vector: &Vector3<f64>| {
             for (c, value) in vector.iter().enumerate() {
                 x[(3 * v + c) * n + t] = *value as f32;
+            }
+        };
+        put(0, &gyro);
+        put(1, &accel);
+        // The rotation only where the axes are read: `imu` windows are the node's hot path.
+        if self.vectors() > 2 {
+            let axes = orientation.to_rotation_matrix();
+            for (v, axis) in axes.matrix().column_iter().enumerate() {
+                put(2 + v, &axis.into_owned());
             }
         }
     }
