@@ -395,9 +395,12 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
         walk.iter()
             .map(|s| {
                 let (g, a) = (turn * s.gyro.xy(), turn * s.accel.xy());
+                // The phone turns with the window, for weights that read its axes.
+                let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.angle());
                 AlignedSample {
                     gyro: Vector3::new(g.x, g.y, s.gyro.z),
                     accel: Vector3::new(a.x, a.y, s.accel.z),
+                    orientation: yaw * s.orientation,
                     ..*s
                 }
             })
@@ -778,24 +781,29 @@ fn runners() -> Vec<inertial_odometry::nets::source::Runner> {
     runners
 }
 
-/// Shipped weights widened to the phone's axes (what `train --inputs imu-axes --init` starts
-/// from) compute the shipped function, whatever the axes hold, on every kernel path and burn's:
-/// a fine-tune starts exactly from the shipped weights, and the replay pipeline serves 15
-/// channels as it serves 6. Widening a network of more channels than asked is refused.
+/// IMU-only weights written before weights files named their inputs load as `imu`, and widened
+/// to the phone's axes (what `train --inputs imu-axes --init` starts from) they compute the same
+/// function, whatever the axes hold, on every kernel path and burn's: a fine-tune starts exactly
+/// from the weights it widens, and the replay pipeline serves 15 channels as it serves 6.
+/// Widening a network of more channels than asked is refused.
 #[test]
-fn weights_widened_to_the_phone_axes_start_from_the_shipped_function() {
+fn imu_weights_widened_to_the_phone_axes_start_from_the_same_function() {
     use inertial_odometry::nets::source::{Inference, NetworkSource};
     use inertial_odometry::pipeline::{Estimate, Pipeline, PipelineConfig};
-    use inertial_odometry::sources::WeightsPaths;
     let dir = tempfile::tempdir().unwrap();
-    let paths = WeightsPaths::default();
-    let shipped = paths.resolve(&paths.ronin_resnet);
-    let info = weights::load_info(&shipped).unwrap();
+    let imu = dir.path().join("imu.bpk");
+    save_random(Architecture::RoninResnet(RoninResNetConfig::new()), &imu, 7);
+    let mut old: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(weights::info_path(&imu)).unwrap()).unwrap();
+    old.as_object_mut().unwrap().remove("inputs").unwrap();
+    std::fs::write(weights::info_path(&imu), old.to_string()).unwrap();
+    let info = weights::load_info(&imu).unwrap();
+    assert_eq!(info.inputs, Inputs::Imu);
     let axes = info
         .architecture
         .with_channels_in(Inputs::ImuAxes.channels());
     let device = inference_device();
-    let widened = weights::load_trainable(&shipped, &axes, &device).unwrap();
+    let widened = weights::load_trainable(&imu, &axes, &device).unwrap();
     let path = dir.path().join("ronin-resnet.bpk");
     let widened_info = WeightsInfo {
         architecture: axes.clone(),
@@ -821,7 +829,7 @@ fn weights_widened_to_the_phone_axes_start_from_the_shipped_function() {
             kernel,
             ..Inference::default()
         };
-        let (old, want) = run(&shipped, inference);
+        let (old, want) = run(&imu, inference);
         let (new, got) = run(&path, inference);
         assert_eq!((old, new), (Inputs::Imu, Inputs::ImuAxes));
         assert!(want.len() >= 100, "{}", want.len());
