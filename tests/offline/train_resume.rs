@@ -169,6 +169,10 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
     config.augment_gain = 0.0;
     let shipped =
         std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/ronin-resnet.bpk");
+    // Both runs read what the shipped weights read (the phone's axes and the step rhythm).
+    let info = weights::load_info(&shipped).unwrap();
+    config.architecture = info.architecture;
+    config.inputs = info.inputs;
     let train_loss = |config: &TrainConfig, dir: &str| {
         run(config, &root.path().join(dir), false, None).history[0].train_loss
     };
@@ -178,10 +182,10 @@ fn fine_tuning_starts_from_the_given_weights_and_trains_them() {
         ..config.clone()
     };
     // With a zero learning rate the loss is that of the shipped weights (in training mode, on a
-    // bag they were trained on): far below a random network's (0.099 against 0.195 for the
-    // RoNIN-ResNet fine-tuned on the ILC walks too, which no longer takes texting to mean slow).
+    // bag they were trained on): far below a random network's (0.111 against 0.173 for the
+    // weights of 2026-12-25).
     let frozen = train_loss(&tuned, "frozen");
-    assert!(frozen < 0.6 * random, "{frozen} vs random {random}");
+    assert!(frozen < 0.75 * random, "{frozen} vs random {random}");
     // With a learning rate the parameters move: batches after the first see other weights.
     let moving = train_loss(
         &TrainConfig {
