@@ -392,17 +392,14 @@ fn the_yaw_ensemble_and_canonical_weights_are_equivariant_where_a_single_pass_is
         })
         .collect();
     let turned = |turn: UnitComplex<f64>| -> Vec<AlignedSample> {
+        // The whole phone turns with the window: its IMU and, for weights that read them, its axes.
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.angle());
         walk.iter()
-            .map(|s| {
-                let (g, a) = (turn * s.gyro.xy(), turn * s.accel.xy());
-                // The phone turns with the window, for weights that read its axes.
-                let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.angle());
-                AlignedSample {
-                    gyro: Vector3::new(g.x, g.y, s.gyro.z),
-                    accel: Vector3::new(a.x, a.y, s.accel.z),
-                    orientation: yaw * s.orientation,
-                    ..*s
-                }
+            .map(|s| AlignedSample {
+                gyro: yaw * s.gyro,
+                accel: yaw * s.accel,
+                orientation: yaw * s.orientation,
+                ..*s
             })
             .collect()
     };
