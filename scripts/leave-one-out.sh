@@ -16,10 +16,10 @@
 # The run lives in runs/leave-out/RUN and resumes from its checkpoint there; the scores are
 # runs/leave-out/RUN/eval.json (and eval.txt), and for a Tyrex group the direction error, speed
 # ratio and ATE per carry mode (carry-modes.md, scripts/carry-modes.py). The recipe is the
-# shipped networks' first phase (Tyrex alone, docs/networks.md) on a shorter budget: 30 epochs
-# of 6,400 windows reach ~0.18 val loss where the shipped RoNIN-ResNet's 100 reached 0.15 (and
-# the ILC legs of the second phase, which triple an epoch's time, stay out), so read the figures
-# as what the held-out group costs, not as the shipped weights' own.
+# shipped networks' first phase (Tyrex alone, docs/networks.md): the shipped RoNIN-ResNet's first
+# run is this script's `ilc` group with EPOCHS=20 and its options, which two more runs continue
+# (25 epochs on Tyrex, then the ILC legs, which triple an epoch's time), so read the figures as
+# what the held-out group costs, not as the shipped weights' own.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 net=${1:?usage: bash scripts/leave-one-out.sh NETWORK GROUP [TRAIN OPTIONS...]}
